@@ -1,0 +1,36 @@
+# eNavi developer commands. `make setup` once, then `make test`. See README.md.
+PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3 2>/dev/null || echo python3.11)
+VENV ?= .venv
+EXTRAS ?= ros,dev,export
+PY := $(VENV)/bin/python
+# Tests run with a clean ROS environment: nothing inherited from another ROS-wheels venv.
+TEST_ENV := env -u _ROS_WHEELS_BOOTSTRAP_COMPLETE -u AMENT_PREFIX_PATH
+
+.PHONY: help setup test test-fast lint clean
+
+help:
+	@echo "make setup      create $(VENV) and install eNavi with its ROS interfaces (EXTRAS=$(EXTRAS))"
+	@echo "make test       run the whole test suite"
+	@echo "make test-fast  run the tests not marked slow"
+	@echo "make lint       ruff and mypy"
+	@echo "make clean      remove build outputs (keeps $(VENV))"
+
+setup:
+	@bash tools/setup.sh "$(PYTHON)" "$(VENV)" "$(EXTRAS)"
+
+$(VENV)/.enavi-setup-complete:
+	@echo "make: $(VENV) is not set up; run 'make setup' first" >&2; exit 1
+
+test: $(VENV)/.enavi-setup-complete
+	@$(TEST_ENV) $(PY) -m pytest $(PYTEST_ARGS)
+
+test-fast: $(VENV)/.enavi-setup-complete
+	@$(TEST_ENV) $(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+lint: $(VENV)/.enavi-setup-complete
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+	$(PY) -m mypy
+
+clean:
+	rm -rf build dist .pytest_cache .mypy_cache .ruff_cache

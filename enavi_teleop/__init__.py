@@ -1,0 +1,1 @@
+"""eNavi teleop: the joystick node (sensor_msgs/Joy -> Twist with a deadman and episode buttons)."""
