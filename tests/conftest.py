@@ -6,7 +6,7 @@ see each other's topics. Each ROS test gets a private ``rclpy.context.Context``;
 the ``make_node`` fixture are destroyed and the context shut down afterwards.
 
 Real data: the recordings in ``../shared/data`` (next to the repository) are found through
-``ENAVI_SHARED_DATA`` or by walking up from this file. Tests that need them fail, rather than
+``ENAVI_SHARED_DATA``, by walking up from this file, or at the team machines' ``/work/shared/data``. Tests that need them fail, rather than
 skip, when they are missing: they are part of what proves the decoder right.
 """
 
@@ -25,6 +25,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 os.environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+TEAM_SHARED_DATA = Path("/work/shared/data")
 
 
 def _find_shared_data() -> Path | None:
@@ -35,7 +36,7 @@ def _find_shared_data() -> Path | None:
         candidate = parent / "shared" / "data"
         if candidate.is_dir():
             return candidate
-    return None
+    return TEAM_SHARED_DATA if TEAM_SHARED_DATA.is_dir() else None
 
 
 @pytest.fixture(scope="session")
