@@ -6,8 +6,9 @@ see each other's topics. Each ROS test gets a private ``rclpy.context.Context``;
 the ``make_node`` fixture are destroyed and the context shut down afterwards.
 
 Real data: the recordings in ``../shared/data`` (next to the repository) are found through
-``ENAVI_SHARED_DATA``, by walking up from this file, or at the team machines' ``/work/shared/data``. Tests that need them fail, rather than
-skip, when they are missing: they are part of what proves the decoder right.
+``ENAVI_SHARED_DATA``, by walking up from this file, or at the team machines'
+``/work/shared/data``. Tests that need them fail, rather than skip, when they are missing: they
+are part of what proves the decoder right.
 """
 
 from __future__ import annotations
