@@ -65,7 +65,7 @@ from enavi_policy.policy_runner import (
     load_runner,
 )
 from enavi_sync.cli import command
-from enavi_sync.node_support import check_parameters, declare_config, parameter, run_node
+from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
 
 __all__ = ["PolicyNode", "PolicyNodeConfig", "main"]
 
@@ -98,6 +98,9 @@ class PolicyNodeConfig:
         ("cpu",), "ONNX Runtime execution providers by preference: tensorrt, cuda, cpu (or full names)"
     )
     onnx_threads: int = parameter(2, "ONNX Runtime intra-op threads (0: its default)", minimum=0, maximum=64)
+    onnx_spin_wait: bool = parameter(
+        False, "ONNX Runtime threads spin between operators (faster alone, steals CPU when shared)"
+    )
     tensorrt_cache_dir: str = parameter("", "TensorRT engine cache folder (empty: no cache)")
     torch_device: str = parameter("cpu", "torch device for the torch backend")
     observation_topic: str = parameter("/enavi/observation", "enavi_msgs/SyncedObservation input")
@@ -243,6 +246,7 @@ class PolicyNode(Node):
                 backend=wiring.backend,
                 providers=wiring.providers,
                 threads=wiring.onnx_threads,
+                spin_wait=wiring.onnx_spin_wait,
                 tensorrt_cache_dir=wiring.tensorrt_cache_dir,
                 torch_device=wiring.torch_device,
             )
@@ -437,6 +441,13 @@ class PolicyNode(Node):
                 stats[f"{name}_max"] = float(values.max())
         return stats
 
+    def reset_statistics(self) -> None:
+        """Forget the samples and counts so far (e.g. after a warm-up period)."""
+        for samples in (self._inference_ms, self._latency_receive_ms, self._latency_stamp_ms):
+            samples.clear()
+        for key in self.counters:
+            self.counters[key] = 0
+
     def _publish_diagnostics(self) -> None:
         mode = self._mode
         status = DiagnosticStatus(name=f"{self.get_name()}: policy", hardware_id=self.runner.description)
@@ -487,4 +498,10 @@ def main(argv: list[str] | None = None) -> int:
         The exit status: 0 after Ctrl-C or SIGTERM, 1 (with one line on stderr) for a refused
         parameter or a model that cannot be loaded.
     """
-    return run_node(PolicyNode, argv)
+    return run_node(
+        PolicyNode,
+        argv,
+        prog="enavi-policy-node",
+        usage=parameter_help(PolicyNodeConfig, CommandConfig),
+        error=PolicyNodeError,
+    )

@@ -125,6 +125,9 @@ class OnnxPolicyRunner:
         path: the ``.onnx`` file.
         providers: execution providers in order of preference (see module docstring).
         threads: intra-op threads for the CPU provider (0: ONNX Runtime's default).
+        spin_wait: let ONNX Runtime's worker threads spin between operators (its default). Off,
+            they sleep: a little slower on an idle machine, much less CPU taken from the drivers
+            and the sync node beside it on a busy one.
         tensorrt_cache_dir: where the TensorRT provider keeps its built engines (empty: no cache;
             an engine build takes minutes on a Jetson).
 
@@ -138,6 +141,7 @@ class OnnxPolicyRunner:
         *,
         providers: Sequence[str] = ("cpu",),
         threads: int = 2,
+        spin_wait: bool = False,
         tensorrt_cache_dir: str = "",
     ) -> None:
         import onnxruntime as ort  # noqa: PLC0415 - only the ONNX backend needs it
@@ -152,6 +156,7 @@ class OnnxPolicyRunner:
         options.inter_op_num_threads = 1
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin_wait else "0")
         provider_options: list[dict[str, Any]] = []
         for provider in chosen:
             if provider == "TensorrtExecutionProvider" and tensorrt_cache_dir:
@@ -282,6 +287,7 @@ def load_runner(
     backend: str = "auto",
     providers: Sequence[str] = ("cpu",),
     threads: int = 2,
+    spin_wait: bool = False,
     tensorrt_cache_dir: str = "",
     torch_device: str = "cpu",
 ) -> PolicyRunner:
@@ -292,6 +298,7 @@ def load_runner(
         backend: ``"onnx"``, ``"torch"`` or ``"auto"`` (a folder: torch; a file: onnx).
         providers: ONNX Runtime execution providers, in order of preference.
         threads: ONNX Runtime intra-op threads.
+        spin_wait: whether ONNX Runtime's threads spin between operators.
         tensorrt_cache_dir: TensorRT engine cache folder (ONNX backend).
         torch_device: torch device (torch backend).
 

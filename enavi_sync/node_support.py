@@ -35,7 +35,14 @@ from enavi_sync.cli import EnaviError
 if TYPE_CHECKING:
     from rclpy.node import Node
 
-__all__ = ["check_parameters", "declare_config", "parameter", "run_node"]
+__all__ = [
+    "check_parameters",
+    "constraints_text",
+    "declare_config",
+    "parameter",
+    "parameter_help",
+    "run_node",
+]
 
 ConfigT = TypeVar("ConfigT")
 
@@ -175,23 +182,59 @@ def declare_config(node: Node, config_type: type[ConfigT], error: type[EnaviErro
     return config_type(**values)
 
 
-def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+def parameter_help(*config_types: type[Any]) -> str:
+    """One line per parameter of the given config dataclasses: name, default, constraints, meaning."""
+    lines = []
+    for config_type in config_types:
+        for field in dataclasses.fields(config_type):
+            default = field.default
+            shown = "[" + ", ".join(default) + "]" if isinstance(default, tuple) else repr(default)
+            constraint = constraints_text(field)
+            limits = f" ({constraint})" if constraint else ""
+            lines.append(f"  {field.name} = {shown}{limits}: {field.metadata.get('description', '')}")
+    return "\n".join(lines)
+
+
+def run_node(
+    make_node: Callable[[], Node],
+    args: list[str] | None = None,
+    *,
+    prog: str = "",
+    usage: str = "",
+    error: type[EnaviError] = EnaviError,
+) -> int:
     """Run one node until Ctrl-C or SIGTERM, then destroy it while it can still publish.
 
     Args:
         make_node: builds the node on the default context (called after ``rclpy.init``); an
             :class:`EnaviError` it raises propagates (``enavi_sync.cli.command`` prints it).
-        args: command-line arguments for ``rclpy.init`` (``None``: ``sys.argv``).
+        args: command-line arguments, program name first (``None``: ``sys.argv``).
+        prog: the command's name, for ``--help``.
+        usage: what ``--help`` prints after the usage line (e.g. :func:`parameter_help`).
+        error: the error class for arguments that are not ROS arguments.
 
     Returns:
-        0 after a signal or an external shutdown.
+        0 after a signal or an external shutdown, or after ``--help``.
     """
-    import rclpy  # noqa: PLC0415 - rclpy only when running
+    import sys  # noqa: PLC0415
+
+    from rclpy.utilities import remove_ros_args  # noqa: PLC0415 - rclpy only when running
+
+    argv = list(sys.argv if args is None else args)
+    plain = remove_ros_args(args=argv)[1:]
+    if any(arg in ("-h", "--help") for arg in plain):
+        print(f"usage: {prog} [--ros-args -p NAME:=VALUE ... --params-file FILE]\n\nparameters:\n{usage}")
+        return 0
+    if plain:
+        msg = f"unexpected argument {plain[0]!r}: parameters go after --ros-args as -p name:=value"
+        raise error(msg)
+
+    import rclpy  # noqa: PLC0415
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: PLC0415
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
     from rclpy.utilities import ok, try_shutdown  # noqa: PLC0415
 
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     previous_sigint = signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
     node = None

@@ -42,7 +42,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
 from enavi_sync.cli import command
-from enavi_sync.node_support import check_parameters, declare_config, parameter, run_node
+from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
 from enavi_teleop.core import ButtonAction, ButtonPress, TeleopConfig, TeleopCore, TeleopError, Velocity
 from enavi_teleop.joystick_device import JoystickDevice
 
@@ -324,4 +324,10 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         The exit status: 0 after Ctrl-C, 1 (with one line on stderr) for a refused parameter.
     """
-    return run_node(TeleopNode, argv)
+    return run_node(
+        TeleopNode,
+        argv,
+        prog="enavi-teleop",
+        usage=parameter_help(TeleopConfig, TeleopNodeConfig),
+        error=TeleopError,
+    )

@@ -7,6 +7,7 @@
     backend: auto                  # auto: a folder -> torch, a file -> onnx
     providers: [cpu]               # Jetson: [tensorrt, cuda, cpu] with onnxruntime-gpu installed
     onnx_threads: 2
+    onnx_spin_wait: false          # true: a little faster on an idle CPU, but steals it from the drivers
     tensorrt_cache_dir: ""         # e.g. ~/.cache/enavi/tensorrt: the first TensorRT build takes minutes
     torch_device: cpu
     observation_topic: /enavi/observation

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 import struct
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -308,3 +311,45 @@ def test_controller_files_load_and_every_key_is_declared(ros_context: Any, name:
             assert teleop.get_parameter(key).value == value, key
     finally:
         teleop.destroy_node()
+
+
+def test_help_lists_every_parameter_and_stray_arguments_are_refused(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["enavi-teleop", "--help"]) == 0
+    out = capsys.readouterr().out
+    for field in [*dataclasses.fields(TeleopConfig), *dataclasses.fields(TeleopNodeConfig)]:
+        assert f"  {field.name} = " in out
+    assert main(["enavi-teleop", "params/teleop_xbox.yaml"]) == 1
+    assert capsys.readouterr().err.strip() == (
+        "enavi-teleop: unexpected argument 'params/teleop_xbox.yaml': "
+        "parameters go after --ros-args as -p name:=value"
+    )
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_driving_still_sends_the_last_zero(
+    make_node: Callable[..., Any], spin: Callable[..., bool]
+) -> None:
+    node = make_node("teleop_sigint_rig")
+    pad, twists = FakePad(node), Recorder()
+    node.create_subscription(Twist, "commands/velocity", twists, COMMAND_QOS)
+    environment = {k: v for k, v in os.environ.items() if k != "_ROS_WHEELS_BOOTSTRAP_COMPLETE"}
+    process = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from enavi_teleop.node import main; sys.exit(main())"],
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        pad.set(1.0, 0.0, DEADMAN)
+        assert spin(lambda: sum(m.linear.x > 0.0 for _, m in twists.messages) >= 5, timeout_s=30.0)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, stderr[-2000:]
+    spin(lambda: twists.messages[-1][1].linear.x == 0.0, timeout_s=2.0)
+    assert twists.messages[-1][1].linear.x == 0.0
