@@ -100,7 +100,10 @@ class CommandConfig:
     smoothing_time_constant_s: float = parameter(
         0.0, "first-order low-pass on the actions, s; 0 switches it off", minimum=0, maximum=5
     )
-    start_enabled: bool = parameter(False, "drive as soon as the node starts (otherwise: ~/enable)")
+    start_enabled: bool = parameter(
+        False,
+        "enabled from the start, no ~/enable call needed (with require_teleop: silent until a heartbeat)",
+    )
     require_teleop: bool = parameter(
         True, "drive only while enavi-teleop's heartbeat is fresh; disable when it stops"
     )
