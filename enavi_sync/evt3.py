@@ -46,6 +46,7 @@ Encoding::
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 from collections.abc import Mapping
 from typing import Any, Final
@@ -64,9 +65,14 @@ __all__ = [
     "Evt3Decoder",
     "Evt3Encoder",
     "Evt3Error",
+    "Evt3Packet",
+    "Evt3Packetizer",
     "Evt3Stats",
+    "PixelMap",
+    "WindowResult",
     "encode_evt3",
     "readout_order",
+    "split_packets",
 ]
 
 CD_DTYPE: Final = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")], align=True)
@@ -155,8 +161,199 @@ def _as_bytes(data: Any) -> npt.NDArray[np.uint8]:
     return np.frombuffer(view.tobytes(), dtype=np.uint8)
 
 
+class PixelMap:
+    """Where each sensor pixel's events go in a 2-channel (ON, OFF) output histogram.
+
+    Make one with :meth:`binned` (integer binning, e.g. 1280x720 -> 320x180), :meth:`separable`
+    (any per-column and per-row mapping: crops, flips, binning of a crop) or :meth:`from_lut`
+    (one output pixel per sensor pixel: warps). An output pixel of -1 drops the sensor pixel.
+    A map is immutable and may be shared between decoders and threads.
+
+    Attributes:
+        sensor_width, sensor_height: the sensor size the map is for.
+        out_width, out_height: the output histogram size.
+    """
+
+    def __init__(
+        self,
+        sensor_width: int,
+        sensor_height: int,
+        out_width: int,
+        out_height: int,
+        *,
+        column_of_x: npt.ArrayLike | None = None,
+        row_of_y: npt.ArrayLike | None = None,
+        lut: npt.ArrayLike | None = None,
+    ) -> None:
+        self.sensor_width: Final = int(sensor_width)
+        self.sensor_height: Final = int(sensor_height)
+        self.out_width: Final = int(out_width)
+        self.out_height: Final = int(out_height)
+        if not (0 < self.sensor_width <= 2048 and 0 < self.sensor_height <= 2048):
+            msg = f"sensor size {sensor_width}x{sensor_height} outside 1..2048"
+            raise ValueError(msg)
+        if self.out_width <= 0 or self.out_height <= 0:
+            msg = f"output size {out_width}x{out_height} must be positive"
+            raise ValueError(msg)
+        self._tables: dict[
+            tuple[int, int], tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64] | None]
+        ] = {}
+        if lut is not None:
+            table = np.asarray(lut)
+            if table.shape != (self.sensor_height, self.sensor_width) or table.dtype.kind not in "iu":
+                msg = f"lut must be an integer array of shape {(self.sensor_height, self.sensor_width)}"
+                raise ValueError(msg)
+            flat = table.astype(np.int64).reshape(-1)
+            if flat.size and (flat.min() < -1 or flat.max() >= self.out_width * self.out_height):
+                msg = f"lut entries must be -1 or a flat index below {self.out_width * self.out_height}"
+                raise ValueError(msg)
+            self._lut: npt.NDArray[np.int64] | None = flat
+            self._columns = self._rows = np.empty(0, np.int64)
+        else:
+            self._lut = None
+            self._columns = self._checked_axis(column_of_x, self.sensor_width, self.out_width, "column_of_x")
+            self._rows = self._checked_axis(row_of_y, self.sensor_height, self.out_height, "row_of_y")
+
+    @staticmethod
+    def _checked_axis(
+        values: npt.ArrayLike | None, size: int, out_size: int, name: str
+    ) -> npt.NDArray[np.int64]:
+        if values is None:
+            msg = f"{name} is required without a lut"
+            raise ValueError(msg)
+        axis = np.asarray(values)
+        if axis.shape != (size,) or axis.dtype.kind not in "iu":
+            msg = f"{name} must be an integer array of shape ({size},)"
+            raise ValueError(msg)
+        axis = axis.astype(np.int64)
+        if axis.size and (axis.min() < -1 or axis.max() >= out_size):
+            msg = f"{name} entries must be -1 or below {out_size}"
+            raise ValueError(msg)
+        return axis
+
+    @classmethod
+    def binned(cls, sensor_width: int, sensor_height: int, out_width: int, out_height: int) -> PixelMap:
+        """Integer binning: output pixel (x // fx, y // fy), fx = sensor_width / out_width.
+
+        Raises:
+            ValueError: the sizes are not integer multiples.
+        """
+        if out_width <= 0 or out_height <= 0 or sensor_width % out_width or sensor_height % out_height:
+            msg = (
+                f"binning needs integer factors: {sensor_width}x{sensor_height} -> "
+                f"{out_width}x{out_height}; use PixelMap.separable for a crop"
+            )
+            raise ValueError(msg)
+        fx = sensor_width // out_width
+        fy = sensor_height // out_height
+        return cls(
+            sensor_width,
+            sensor_height,
+            out_width,
+            out_height,
+            column_of_x=np.arange(sensor_width) // fx,
+            row_of_y=np.arange(sensor_height) // fy,
+        )
+
+    @classmethod
+    def separable(
+        cls,
+        column_of_x: npt.ArrayLike,
+        row_of_y: npt.ArrayLike,
+        out_width: int,
+        out_height: int,
+    ) -> PixelMap:
+        """Output pixel (column_of_x[x], row_of_y[y]); -1 in either drops the pixel.
+
+        The sensor size is the lengths of the two arrays. For a crop from (x0, y0) binned by f:
+        ``column_of_x = np.where((x >= x0) & (x < x0 + f * out_width), (x - x0) // f, -1)``.
+        """
+        columns = np.asarray(column_of_x)
+        rows = np.asarray(row_of_y)
+        return cls(columns.size, rows.size, out_width, out_height, column_of_x=columns, row_of_y=rows)
+
+    @classmethod
+    def from_lut(cls, lut: npt.ArrayLike, out_width: int, out_height: int) -> PixelMap:
+        """One output pixel per sensor pixel: ``lut[y, x] = row * out_width + column``, or -1.
+
+        The sensor size is the LUT's shape (height, width). Random access into a large LUT is
+        slower than a separable map; use :meth:`separable` where the mapping allows it.
+        """
+        table = np.asarray(lut)
+        if table.ndim != 2:
+            msg = f"lut must be 2-D (sensor_height, sensor_width), got shape {table.shape}"
+            raise ValueError(msg)
+        return cls(table.shape[1], table.shape[0], out_width, out_height, lut=table)
+
+    def _kernel_tables(
+        self, stride_row: int, stride_column: int
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64] | None]:
+        """Tables for the kernel, with the histogram's element strides folded in."""
+        key = (stride_row, stride_column)
+        cached = self._tables.get(key)
+        if cached is None:
+            row_offset = np.full(2048, _dec.DROP, dtype=np.int64)
+            column_offset = np.full(2048, _dec.DROP, dtype=np.int64)
+            if self._lut is None:
+                rows, columns = self._rows, self._columns
+                row_offset[: rows.size] = np.where(rows >= 0, rows * stride_row, _dec.DROP)
+                column_offset[: columns.size] = np.where(columns >= 0, columns * stride_column, _dec.DROP)
+                lut = None
+            else:
+                row_offset[:] = 0
+                row_offset[: self.sensor_height] = np.arange(self.sensor_height) * self.sensor_width
+                out_row, out_column = np.divmod(self._lut, self.out_width)
+                lut = np.where(self._lut >= 0, out_row * stride_row + out_column * stride_column, _dec.DROP)
+            cached = (row_offset, column_offset, lut)
+            self._tables[key] = cached
+        return cached
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowResult:
+    """What one :meth:`Evt3Decoder.decode_window` call did.
+
+    Attributes:
+        complete: decoding stopped at the window's end: the next word would have set the time
+            beyond ``end_t_us``; that word and everything after it wait for the next window.
+            False: the input ran out first; push more and call again with the same histogram
+            to continue the same window.
+        events: CD events added to the histogram by this call.
+        triggers: every trigger edge this call decoded (``TRIGGER_DTYPE``), in stream order.
+        end_t_us: the window's end in force: the ``end_t_us`` asked for, or the time of the edge
+            that ended the window if earlier; None when neither is known yet.
+        closing_edge: index in ``triggers`` of the edge that set ``end_t_us`` (reported once, by
+            the call that decoded it), or None.
+        t_us: the decoder's sensor time after the call (None before the first TIME_HIGH).
+    """
+
+    complete: bool
+    events: int
+    triggers: npt.NDArray[np.void]
+    end_t_us: int | None
+    closing_edge: int | None
+    t_us: int | None
+
+
+_EDGE_MODES: Final[Mapping[str | None, int]] = {
+    None: _dec.EDGE_NONE,
+    "rising": _dec.EDGE_RISING,
+    "falling": _dec.EDGE_FALLING,
+    "any": _dec.EDGE_ANY,
+}
+_HISTOGRAM_MAX: Final[Mapping[np.dtype[Any], int]] = {
+    np.dtype(np.uint16): 0xFFFF,
+    np.dtype(np.uint32): 0xFFFFFFFF,
+}
+
+
 class Evt3Decoder:
     """A streaming EVT 3.0 decoder for one sensor of ``width`` x ``height`` pixels.
+
+    Three ways to decode share one state, so they can be mixed on one stream: :meth:`feed`
+    (to event arrays), :meth:`decode_window` (straight into a histogram, window by window) and
+    :meth:`scan_triggers` (time and trigger edges only). Input that :meth:`push` queued (or
+    that a window left over) is decoded first by whichever comes next.
 
     Args:
         width: sensor width in pixels (1280 for the EVK4); events with x >= width are dropped.
@@ -169,17 +366,17 @@ class Evt3Decoder:
             raise ValueError(msg)
         self.width: Final = int(width)
         self.height: Final = int(height)
-        self._state = _dec.new_state()
-        self._counts = np.zeros(_dec.C_SIZE, dtype=np.int64)
-        self._odd_byte = -1
-        self._bytes_fed = 0
+        self.reset()
 
     def reset(self) -> None:
-        """Forget all state and statistics, as if newly made."""
+        """Forget all state, pending input and statistics, as if newly made."""
         self._state = _dec.new_state()
         self._counts = np.zeros(_dec.C_SIZE, dtype=np.int64)
         self._odd_byte = -1
         self._bytes_fed = 0
+        self._pending: collections.deque[npt.NDArray[np.uint16]] = collections.deque()
+        self._pending_pos = 0
+        self._stage = np.empty(_dec.STAGE_CELLS, dtype=np.int64)
 
     @property
     def stats(self) -> Evt3Stats:
@@ -202,15 +399,25 @@ class Evt3Decoder:
             time_loops=counts[_dec.C_LOOPS],
             unknown_words=sum(counts[code] for code in _UNKNOWN_TYPES),
             started=started,
-            time_us=int(self._state[_dec.S_T]) if started else None,
+            time_us=self._time_us(),
             pending_bytes=self._pending_bytes(),
         )
 
+    def _time_us(self) -> int | None:
+        return int(self._state[_dec.S_T]) if self._state[_dec.S_STARTED] else None
+
     def _pending_bytes(self) -> int:
-        return 1 if self._odd_byte >= 0 else 0
+        words = sum(chunk.size for chunk in self._pending) - self._pending_pos
+        return 2 * words + (1 if self._odd_byte >= 0 else 0)
 
     def _take_words(self, data: Any) -> npt.NDArray[np.uint16]:
         """Join ``data`` to a pending odd byte; return the whole words, keep a new odd byte."""
+        if type(data) is bytes and self._odd_byte < 0:
+            size = len(data)
+            self._bytes_fed += size
+            if size % 2:
+                self._odd_byte = data[-1]
+            return np.frombuffer(data, dtype="<u2", count=size // 2)
         raw = _as_bytes(data)
         self._bytes_fed += raw.size
         if raw.size == 0:
@@ -229,8 +436,33 @@ class Evt3Decoder:
             words = words.copy()
         return words
 
-    def feed(self, data: Any) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
-        """Decode the next piece of the stream.
+    def push(self, data: Any) -> None:
+        """Queue the next piece of the stream without decoding it.
+
+        Args:
+            data: as for :meth:`feed`. ``bytes`` are kept by reference; anything mutable is
+                copied, so the caller may reuse its buffer.
+        """
+        immutable = type(data) is bytes
+        words = self._take_words(data)
+        if words.size:
+            self._pending.append(words if immutable else words.copy())
+
+    def _drain(self, words: npt.NDArray[np.uint16]) -> list[tuple[npt.NDArray[np.uint16], int]]:
+        """The pending input then ``words``, as (words, start) pieces; the queue is emptied."""
+        pieces = []
+        first = True
+        while self._pending:
+            pieces.append((self._pending.popleft(), self._pending_pos if first else 0))
+            first = False
+        self._pending_pos = 0
+        if words.size:
+            pieces.append((words, 0))
+        self._state[_dec.S_LIMIT] = _dec.NO_LIMIT  # a window in progress is abandoned
+        return pieces
+
+    def feed(self, data: Any = b"") -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
+        """Decode the next piece of the stream (after any pending input) into event arrays.
 
         Args:
             data: the next bytes of the stream: bytes, bytearray, memoryview, array.array, a
@@ -241,45 +473,328 @@ class Evt3Decoder:
             (``TRIGGER_DTYPE``) completed by this piece, in stream order.
         """
         words = self._take_words(data)
-        return self._decode_to_arrays(words)
+        if not self._pending:
+            return self._decode_to_arrays(words, 0)
+        cd_parts, trigger_parts = [], []
+        for piece, start in self._drain(words):
+            cd, triggers = self._decode_to_arrays(piece, start)
+            cd_parts.append(cd)
+            trigger_parts.append(triggers)
+        return np.concatenate(cd_parts), np.concatenate(trigger_parts)
 
     def _decode_to_arrays(
-        self, words: npt.NDArray[np.uint16]
+        self, words: npt.NDArray[np.uint16], pos: int
     ) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
         end = words.size
-        capacity = end + 16
-        cd = np.empty(capacity, dtype=CD_DTYPE)
-        triggers = np.empty(_TRIGGER_START_ROWS, dtype=TRIGGER_DTYPE)
-        cd_chunks: list[npt.NDArray[np.void]] = []
-        pos = n_cd = n_trig = 0
+        capacity = end - pos + 16
+        cd = np.empty(2 * capacity, dtype=np.uint64)  # viewed as CD_DTYPE at the end
+        triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
+        cd_chunks: list[npt.NDArray[np.uint64]] = []
+        n_cd = n_trig = 0
         events_before = 0  # events in finished chunks
         while True:
-            cd_view = cd.view(np.uint64)
-            trig_view = triggers.view(np.uint64)
             pos, n_cd, n_trig = _dec.decode_arrays(
-                words, pos, end, self.width, self.height, cd_view, n_cd, trig_view, n_trig,
+                words, pos, end, self.width, self.height, cd, n_cd, triggers, n_trig,
                 self._state, self._counts,
             )  # fmt: skip
-            del cd_view, trig_view
             if pos >= end:
                 break
-            if n_trig == triggers.size:
-                triggers = np.resize(triggers, 2 * triggers.size)
-            if cd.size - n_cd - 12 < end - pos - 1:
-                # Vectors outran one event per word: close this chunk, size the next one from
+            if 2 * n_trig == triggers.size:
+                triggers = _grown(triggers)
+            if cd.size // 2 - n_cd - 12 < end - pos - 1:
+                # Vectors outran one event per word: close this chunk and size the next from
                 # the events per word seen so far (at most 12).
-                cd.resize(n_cd, refcheck=False)
+                cd.resize(2 * n_cd, refcheck=False)
                 cd_chunks.append(cd)
                 events_before += n_cd
                 left = end - pos
                 per_word = min(12.0, max(1.0, events_before / max(pos, 1)))
-                cd = np.empty(int(left * per_word * 1.25) + left + 64, dtype=CD_DTYPE)
+                cd = np.empty(2 * (int(left * per_word * 1.25) + left + 64), dtype=np.uint64)
                 n_cd = 0
-        cd.resize(n_cd, refcheck=False)
+        cd.resize(2 * n_cd, refcheck=False)
         if cd_chunks:
             cd_chunks.append(cd)
             cd = np.concatenate(cd_chunks)
-        return cd, triggers[:n_trig].copy()
+        triggers.resize(2 * n_trig, refcheck=False)
+        return cd.view(CD_DTYPE), triggers.view(TRIGGER_DTYPE)
+
+    def scan_triggers(self, data: Any = b"") -> npt.NDArray[np.void]:
+        """Decode the next piece of the stream for time and trigger edges only (no CD output).
+
+        Cheaper than :meth:`feed` (no event output is written); the decoder's state and
+        statistics (CD events included) come out as if the piece had been fed.
+
+        Args:
+            data: as for :meth:`feed`.
+
+        Returns:
+            The trigger edges (``TRIGGER_DTYPE``) in this piece, in stream order.
+        """
+        words = self._take_words(data)
+        pieces = self._drain(words) if self._pending else [(words, 0)]
+        parts = []
+        for piece, start in pieces:
+            pos, end = start, piece.size
+            triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
+            n_trig = 0
+            while True:
+                pos, n_trig = _dec.scan_triggers(
+                    piece, pos, end, self.width, self.height, triggers, n_trig, self._state, self._counts
+                )
+                if pos >= end:
+                    break
+                triggers = _grown(triggers)
+            triggers.resize(2 * n_trig, refcheck=False)
+            parts.append(triggers.view(TRIGGER_DTYPE))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def decode_window(
+        self,
+        histogram: npt.NDArray[np.uint16] | npt.NDArray[np.uint32],
+        pixel_map: PixelMap,
+        *,
+        end_t_us: int | None = None,
+        end_at_edge: str | None = None,
+        data: Any = None,
+    ) -> WindowResult:
+        """Decode pending input (and ``data``) straight into ``histogram``, up to a window end.
+
+        The window is ``(start, end]`` in sensor time, where the start is wherever the previous
+        window stopped: every CD event decoded before the stop is added to its output pixel's
+        ON or OFF count. Decoding stops before the first word that would set the sensor time
+        beyond the end, so every counted event has ``t <= end`` and nothing is skipped: that
+        word is the first of the next window. (Time words are the only words that change the
+        time, so events of the end microsecond are all in, wherever they sit.) If the time is
+        beyond the end when the call starts, nothing is decoded and the window is complete.
+        Before the stream's first TIME_HIGH there is no time: the words up to it are consumed.
+
+        The end is ``end_t_us``, or, with ``end_at_edge``, the time of the next trigger edge
+        of that kind (``"rising"``, ``"falling"`` or ``"any"``) if that comes first: the edge
+        is reported (``closing_edge``) and the window takes the events of the edge's
+        microsecond that follow it, then ends. With neither, the call decodes all input.
+        When the input runs out first, the result says ``complete=False`` and the edge-given
+        end is remembered: call again after pushing more input, with the same arguments and
+        histogram, to finish the same window. :meth:`feed` and :meth:`scan_triggers` abandon an
+        unfinished window.
+
+        Args:
+            histogram: the caller's counts, C-contiguous uint16 (saturating at 65535) or
+                uint32, shape (out_height, out_width, 2) with channel 0 ON and 1 OFF, or
+                (2, out_height, out_width), ON first. Added to, never cleared.
+            pixel_map: where sensor pixels go; its sensor size must be this decoder's.
+            end_t_us: the window's last microsecond (inclusive), or None.
+            end_at_edge: ``"rising"``, ``"falling"``, ``"any"`` or None.
+            data: the next piece of the stream, queued first as by :meth:`push`.
+
+        Returns:
+            What the call did (:class:`WindowResult`).
+        """
+        if data is not None:
+            self.push(data)
+        if end_at_edge not in _EDGE_MODES:
+            msg = f"end_at_edge must be 'rising', 'falling', 'any' or None, not {end_at_edge!r}"
+            raise ValueError(msg)
+        if (pixel_map.sensor_width, pixel_map.sensor_height) != (self.width, self.height):
+            msg = (
+                f"pixel map is for a {pixel_map.sensor_width}x{pixel_map.sensor_height} sensor, "
+                f"the decoder for {self.width}x{self.height}"
+            )
+            raise ValueError(msg)
+        flat, stride_row, stride_column, on_offset, off_offset = _histogram_layout(histogram, pixel_map)
+        max_count = _HISTOGRAM_MAX[histogram.dtype]
+        limit = _dec.NO_LIMIT if end_t_us is None else int(end_t_us)
+        edge_mode = _EDGE_MODES[end_at_edge]
+        earlier_edge_end = int(self._state[_dec.S_LIMIT])  # an edge met by an earlier call
+        triggers, counted, closing, complete = self._run_window(
+            (flat, max_count, on_offset, off_offset), pixel_map._kernel_tables(stride_row, stride_column),
+            limit, edge_mode,
+        )  # fmt: skip
+        window_end = min(limit, earlier_edge_end, int(self._state[_dec.S_LIMIT]))
+        if closing >= 0:
+            window_end = min(window_end, int(triggers[2 * closing]))
+        return WindowResult(
+            complete=complete,
+            events=counted,
+            triggers=triggers.view(TRIGGER_DTYPE),
+            end_t_us=None if window_end == _dec.NO_LIMIT else window_end,
+            closing_edge=None if closing < 0 else closing,
+            t_us=self._time_us(),
+        )
+
+    def _run_window(
+        self,
+        output: tuple[npt.NDArray[Any], int, int, int],
+        tables: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64] | None],
+        limit: int,
+        edge_mode: int,
+    ) -> tuple[npt.NDArray[np.uint64], int, int, bool]:
+        """Run the histogram kernel over the pending input: (trigger rows, events, closing, complete)."""
+        flat, max_count, on_offset, off_offset = output
+        row_offset, column_offset, lut = tables
+        triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
+        n_trig = 0
+        counted = 0
+        closing = -1
+        complete = False
+        while self._pending or not complete:
+            if self._pending:
+                words, pos = self._pending[0], self._pending_pos
+            else:
+                words, pos = _NO_WORDS, 0
+            pos, events, n_trig, status, closing_here = _dec.decode_histogram(
+                words, pos, words.size, self.width, self.height, row_offset, column_offset, lut,
+                on_offset, off_offset, flat, max_count, self._stage, limit, edge_mode, triggers, n_trig,
+                self._state, self._counts,
+            )  # fmt: skip
+            counted += events
+            if closing_here >= 0 and closing < 0:
+                closing = closing_here
+            if status == _dec.STOP_TRIGGERS_FULL:
+                triggers = _grown(triggers)
+            elif status == _dec.STOP_WINDOW_END:
+                complete = True
+            if self._pending:
+                if pos >= words.size:
+                    self._pending.popleft()
+                    self._pending_pos = 0
+                else:
+                    self._pending_pos = pos
+            if complete or (not self._pending and status != _dec.STOP_TRIGGERS_FULL):
+                break
+        triggers.resize(2 * n_trig, refcheck=False)
+        return triggers, counted, closing, complete
+
+
+_NO_WORDS: Final = np.empty(0, dtype=np.uint16)
+
+
+def _grown(rows: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """A copy of an output buffer with twice the room (an array that owns its memory)."""
+    grown = np.empty(2 * rows.size, dtype=rows.dtype)
+    grown[: rows.size] = rows
+    return grown
+
+
+def _histogram_layout(
+    histogram: npt.NDArray[Any], pixel_map: PixelMap
+) -> tuple[npt.NDArray[Any], int, int, int, int]:
+    """Check the histogram; return its flat view, row and column strides and channel offsets."""
+    if not isinstance(histogram, np.ndarray) or histogram.dtype not in _HISTOGRAM_MAX:
+        msg = "histogram must be a uint16 or uint32 numpy array"
+        raise TypeError(msg)
+    if not histogram.flags.c_contiguous or not histogram.flags.writeable:
+        raise ValueError("histogram must be C-contiguous and writeable")
+    height, width = pixel_map.out_height, pixel_map.out_width
+    if histogram.shape == (height, width, 2):
+        return histogram.reshape(-1), 2 * width, 2, 0, 1
+    if histogram.shape == (2, height, width):
+        return histogram.reshape(-1), width, 1, 0, height * width
+    msg = f"histogram shape {histogram.shape} is neither {(height, width, 2)} nor {(2, height, width)}"
+    raise ValueError(msg)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evt3Packet:
+    """One driver-like packet of an EVT 3.0 stream.
+
+    Attributes:
+        data: the packet's bytes (whole words; it may start at any word).
+        t_start_us: sensor time where the packet was opened (the previous cut), µs.
+        t_end_us: sensor time where it was cut, µs: the packet holds the stream up to a few
+            words before the word whose time reached ``t_end_us``.
+    """
+
+    data: bytes
+    t_start_us: int
+    t_end_us: int
+
+
+class Evt3Packetizer:
+    """Cut an EVT 3.0 stream into packets of about ``period_us`` of sensor time, as the driver does.
+
+    The ROS driver publishes the SDK buffers that arrived in ~1 ms of host time, so its packets
+    start at arbitrary words: inside a vector group, between a TIME_HIGH and its TIME_LOW, ...
+    This cuts where the sensor time reaches each multiple of ``period_us``, moved back by a
+    random 0..``max_shift_words`` words (seeded), never making a packet empty. Streams with
+    idle stretches give fewer, longer packets (a boundary is only cut where a time word is).
+    Mapping the cut times to host stamps (offset, drift, latency) is the caller's business.
+
+    Args:
+        period_us: packet length in sensor time (the driver's default is 1000).
+        max_shift_words: largest random shift of a cut, in words; 0 cuts exactly before the
+            time word that reached the boundary.
+        seed: seed of the shifts (None: not reproducible).
+    """
+
+    def __init__(self, period_us: int = 1000, *, max_shift_words: int = 64, seed: int | None = 0) -> None:
+        if period_us <= 0 or max_shift_words < 0:
+            msg = f"period_us={period_us} must be > 0 and max_shift_words={max_shift_words} >= 0"
+            raise ValueError(msg)
+        self.period_us: Final = int(period_us)
+        self.max_shift_words: Final = int(max_shift_words)
+        self._rng = np.random.default_rng(seed)
+        self._state = _dec.new_state()
+        self._words = np.empty(0, dtype=np.uint16)  # from the open packet's first word on
+        self._scanned = 0  # words of self._words the time scan has passed
+        self._odd_byte = b""
+        self._t_open_us: int | None = None
+
+    def push(self, data: Any) -> list[Evt3Packet]:
+        """Add the next piece of the stream; return the packets it completed.
+
+        Args:
+            data: bytes-like or a uint8/uint16 ndarray, as for :meth:`Evt3Decoder.feed`.
+        """
+        raw = self._odd_byte + _as_bytes(data).tobytes()
+        self._odd_byte = raw[len(raw) - len(raw) % 2 :]
+        new = np.frombuffer(raw, dtype="<u2", count=len(raw) // 2)
+        self._words = np.concatenate((self._words, new)) if self._words.size else new.copy()
+        packets: list[Evt3Packet] = []
+        cuts = np.empty(256, dtype=np.int64)
+        cut_times = np.empty(256, dtype=np.int64)
+        opened = 0  # first word of the open packet, in self._words
+        while True:
+            self._scanned, n = _dec.time_cuts(
+                self._words, self._scanned, self._words.size, self.period_us, cuts, cut_times, self._state
+            )
+            for k in range(n):
+                cut = int(cuts[k])
+                if self._t_open_us is None:
+                    # The first boundary after the stream's start: open the first packet there.
+                    self._t_open_us = int(cut_times[k]) - self.period_us
+                shift = int(self._rng.integers(0, self.max_shift_words + 1)) if self.max_shift_words else 0
+                cut = max(opened + 1, cut - shift)
+                if cut > opened and cut <= self._words.size:
+                    packets.append(
+                        Evt3Packet(self._words[opened:cut].tobytes(), self._t_open_us, int(cut_times[k]))
+                    )
+                    opened = cut
+                self._t_open_us = int(cut_times[k])
+            if self._scanned >= self._words.size:
+                break
+        self._words = self._words[opened:]
+        self._scanned -= opened
+        return packets
+
+    def flush(self) -> list[Evt3Packet]:
+        """Return what is left as a last packet (none if nothing is left); the stream ends here."""
+        if not self._words.size:
+            return []
+        t_now = int(self._state[_dec.S_T])
+        t_open = self._t_open_us if self._t_open_us is not None else t_now
+        packet = Evt3Packet(self._words.tobytes(), t_open, t_now)
+        self._words = np.empty(0, dtype=np.uint16)
+        self._scanned = 0
+        self._t_open_us = t_now
+        return [packet]
+
+
+def split_packets(
+    data: Any, period_us: int = 1000, *, max_shift_words: int = 64, seed: int | None = 0
+) -> list[Evt3Packet]:
+    """Cut a whole EVT 3.0 stream into driver-like packets (see :class:`Evt3Packetizer`)."""
+    packetizer = Evt3Packetizer(period_us, max_shift_words=max_shift_words, seed=seed)
+    return packetizer.push(data) + packetizer.flush()
 
 
 def readout_order(cd: npt.NDArray[np.void]) -> npt.NDArray[np.void]:
