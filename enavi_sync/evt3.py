@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import mmap
 from collections.abc import Mapping
 from typing import Any, Final
 
@@ -486,37 +487,27 @@ class Evt3Decoder:
         self, words: npt.NDArray[np.uint16], pos: int
     ) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
         end = words.size
-        capacity = end - pos + 16
-        cd = np.empty(2 * capacity, dtype=np.uint64)  # viewed as CD_DTYPE at the end
+        rows = _Rows(min(end - pos, _SLICE_WORDS) + 16)
         triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
-        cd_chunks: list[npt.NDArray[np.uint64]] = []
         n_cd = n_trig = 0
-        events_before = 0  # events in finished chunks
-        while True:
+        while pos < end:
+            # One event per word at most, except vectors (checked by the kernel): a slice always
+            # fits, and memory grows with the output, not with the worst case of the input.
+            slice_end = min(end, pos + _SLICE_WORDS)
+            rows.reserve(n_cd + (slice_end - pos) + 16)
+            buffer = rows.buffer()
             pos, n_cd, n_trig = _dec.decode_arrays(
-                words, pos, end, self.width, self.height, cd, n_cd, triggers, n_trig,
+                words, pos, slice_end, self.width, self.height, buffer, n_cd, triggers, n_trig,
                 self._state, self._counts,
             )  # fmt: skip
-            if pos >= end:
-                break
-            if 2 * n_trig == triggers.size:
-                triggers = _grown(triggers)
-            if cd.size // 2 - n_cd - 12 < end - pos - 1:
-                # Vectors outran one event per word: close this chunk and size the next from
-                # the events per word seen so far (at most 12).
-                cd.resize(2 * n_cd, refcheck=False)
-                cd_chunks.append(cd)
-                events_before += n_cd
-                left = end - pos
-                per_word = min(12.0, max(1.0, events_before / max(pos, 1)))
-                cd = np.empty(2 * (int(left * per_word * 1.25) + left + 64), dtype=np.uint64)
-                n_cd = 0
-        cd.resize(2 * n_cd, refcheck=False)
-        if cd_chunks:
-            cd_chunks.append(cd)
-            cd = np.concatenate(cd_chunks)
+            del buffer  # a mapped buffer cannot grow while a view of it is alive
+            if pos < slice_end:
+                if 2 * n_trig == triggers.size:
+                    triggers = _grown(triggers)
+                else:  # vectors outran one event per word: room for 2 per word left in the slice
+                    rows.reserve(n_cd + 2 * (slice_end - pos) + 16)
         triggers.resize(2 * n_trig, refcheck=False)
-        return cd.view(CD_DTYPE), triggers.view(TRIGGER_DTYPE)
+        return rows.finish(n_cd).view(CD_DTYPE), triggers.view(TRIGGER_DTYPE)
 
     def scan_triggers(self, data: Any = b"") -> npt.NDArray[np.void]:
         """Decode the next piece of the stream for time and trigger edges only (no CD output).
@@ -666,6 +657,60 @@ class Evt3Decoder:
 
 
 _NO_WORDS: Final = np.empty(0, dtype=np.uint16)
+
+
+_SLICE_WORDS: Final = 1 << 22  # words decoded per kernel call into arrays (64 MB of output room)
+_MAPPED_BYTES: Final = 16 << 20  # output buffers from this size up are anonymous memory maps
+
+
+class _Rows:
+    """A growing output buffer of 16-byte rows (CD or trigger records, as uint64 pairs).
+
+    Small buffers are plain arrays (recycled heap memory: no page faults for small packets).
+    Large ones are private anonymous memory maps, which grow and shrink with ``mremap``: no
+    copy, no zero-fill, and pages that are never written never take memory.
+    """
+
+    def __init__(self, rows: int) -> None:
+        self.capacity = max(int(rows), 1)
+        self._map: mmap.mmap | None = None
+        self._array: npt.NDArray[np.uint64] | None = None
+        if 16 * self.capacity >= _MAPPED_BYTES and hasattr(mmap, "MAP_PRIVATE"):
+            self._map = mmap.mmap(-1, 16 * self.capacity, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+            if hasattr(mmap, "MADV_HUGEPAGE"):
+                self._map.madvise(mmap.MADV_HUGEPAGE)
+        else:
+            self._array = np.empty(2 * self.capacity, dtype=np.uint64)
+
+    def buffer(self) -> npt.NDArray[np.uint64]:
+        """The whole buffer as flat uint64 (two per row); drop it before :meth:`reserve`."""
+        if self._map is not None:
+            return np.frombuffer(self._map, dtype=np.uint64)
+        assert self._array is not None
+        return self._array
+
+    def reserve(self, rows: int) -> None:
+        """Make room for at least ``rows`` rows, keeping the contents."""
+        if rows <= self.capacity:
+            return
+        capacity = max(int(rows), self.capacity * 3 // 2)
+        if self._map is not None:
+            self._map.resize(16 * capacity)
+        else:
+            assert self._array is not None
+            grown = np.empty(2 * capacity, dtype=np.uint64)
+            grown[: self._array.size] = self._array
+            self._array = grown
+        self.capacity = capacity
+
+    def finish(self, rows: int) -> npt.NDArray[np.uint64]:
+        """The first ``rows`` rows, releasing the rest of the buffer."""
+        if self._map is not None:
+            self._map.resize(16 * max(rows, 1))
+            return np.frombuffer(self._map, dtype=np.uint64, count=2 * rows)
+        assert self._array is not None
+        self._array.resize(2 * rows, refcheck=False)
+        return self._array
 
 
 def _grown(rows: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
