@@ -934,7 +934,7 @@ class Evt3Encoder:
         t_last = max(int(cd_t.max()) if cd_t.size else 0, int(trig_t.max()) if trig_t.size else 0)
         period = int(self._params[_enc.P_TIME_HIGH_PERIOD_US])
         t_first = min(int(cd_t.min()) if cd_t.size else t_last, int(trig_t.min()) if trig_t.size else t_last)
-        span = t_last - (start_max if self._state[_enc.E_STARTED] else t_first)
+        span = max(0, t_last - (start_max if self._state[_enc.E_STARTED] else t_first))
         high_changes = span // 4096 + 2
         estimate = 3 * cd_t.size + 4 * trig_t.size + (span // period if period else 0) + 7 * high_changes
         estimate += (t_last >> 12) // 1024 + 64

@@ -9,7 +9,16 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from enavi_msgs_py import typestore
-from enavi_sync.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder, Evt3Error, encode_evt3, readout_order
+from enavi_sync.evt3 import (
+    CD_DTYPE,
+    TRIGGER_DTYPE,
+    Evt3Decoder,
+    Evt3Error,
+    Evt3Packetizer,
+    encode_evt3,
+    readout_order,
+    split_packets,
+)
 
 
 def _real_packets(bag: Path) -> list[bytes]:
@@ -115,3 +124,39 @@ def test_encoder_refuses_what_evt3_cannot_carry() -> None:
         encode_evt3(_events([(-1, 0, 0, 1)]))
     with pytest.raises(Evt3Error, match=r"2\^24"):
         encode_evt3(_events([((1 << 24) + 5, 0, 0, 1), ((1 << 24) - 5, 0, 0, 1)]))
+
+
+def test_packetizer_cuts_about_every_millisecond_at_arbitrary_words() -> None:
+    rng = np.random.default_rng(5)
+    n = 60_000
+    cd = np.zeros(n, CD_DTYPE)
+    cd["t"] = np.sort(rng.integers(1_000, 201_000, n))
+    cd["x"] = rng.integers(0, 1280, n)
+    cd["y"] = rng.integers(0, 720, n)
+    cd["p"] = rng.integers(0, 2, n)
+    data = encode_evt3(readout_order(cd))
+    packets = split_packets(data, 1000, seed=1)
+    assert b"".join(p.data for p in packets) == data
+    assert 195 <= len(packets) <= 202
+    spans = np.array([p.t_end_us - p.t_start_us for p in packets[1:-1]])
+    assert np.all(np.abs(spans - 1000) <= 50)  # cut at the first time word past each boundary
+    assert abs(spans.mean() - 1000) < 2
+    first_types = {int(np.frombuffer(p.data[:2], "<u2")[0]) >> 12 for p in packets}
+    assert {0x0, 0x2} <= first_types  # packets also start at ADDR_Y and ADDR_X words
+    assert split_packets(data, 1000, seed=1) == packets  # seeded: reproducible
+    decoder = Evt3Decoder(1280, 720)
+    assert np.array_equal(np.concatenate([decoder.feed(p.data)[0] for p in packets]), readout_order(cd))
+
+
+def test_streaming_packetizer_equals_one_shot() -> None:
+    cd = np.zeros(3000, CD_DTYPE)
+    cd["t"] = np.arange(3000) * 3
+    cd["x"] = np.arange(3000) % 1280
+    data = encode_evt3(cd)
+    packetizer = Evt3Packetizer(500, seed=4)
+    streamed = []
+    for start in range(0, len(data), 1001):  # odd piece sizes: a byte waits for the next piece
+        streamed += packetizer.push(data[start : start + 1001])
+    streamed += packetizer.flush()
+    assert b"".join(p.data for p in streamed) == data
+    assert [p.data for p in streamed] == [p.data for p in split_packets(data, 500, seed=4)]

@@ -1,0 +1,58 @@
+"""``enavi-bench``: the dispatcher and the codec benchmark's report."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from enavi_sync import bench
+
+
+def _run_bench(*args: str) -> subprocess.CompletedProcess[str]:
+    # A subprocess: the codec benchmark pins its process to one CPU.
+    code = f"from enavi_sync.bench import main; raise SystemExit(main({list(args)!r}))"
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False
+    )
+
+
+def test_a_missing_benchmark_module_is_one_line_and_exit_1(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(bench.SUBCOMMANDS, "sync", ("enavi_sync.no_such_benchmark", "not written yet"))
+    assert bench.main(["sync", "--fast"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "enavi-bench: sync: not available in this installation (enavi_sync.no_such_benchmark is missing)"
+    ]
+
+
+def test_unknown_subcommand_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["nonsense"])
+    assert exit_info.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_codec_benchmark_refuses_a_tiny_stream() -> None:
+    done = _run_bench("codec", "--events", "10")
+    assert done.returncode == 1
+    assert done.stderr.strip() == "enavi-bench codec: --events must be >= 1000 and --repeat >= 1 (got 10, 5)"
+
+
+@pytest.mark.slow
+def test_codec_benchmark_prints_the_comparison_table() -> None:
+    done = _run_bench("codec", "--events", "20000", "--repeat", "1", "--no-cold-start")
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("Machine: ") and "one core" in lines[0]
+    rows = [line for line in lines if line.startswith("| real bag") or line.startswith("| synthetic")]
+    assert len(rows) == 11
+    compared = [row for row in rows if row.split("|")[5].strip().endswith("x")]
+    assert len(compared) == 7  # decode whole, decode packets, fused (+ full resolution on synthetic)
+    for row in compared:
+        ours, theirs = (float(row.split("|")[k]) for k in (3, 4))
+        assert ours > 0 and theirs > 0
+    assert any(line.startswith("Encoder ") for line in lines)
