@@ -271,7 +271,12 @@ EDGE_FALLING = 0  # a falling edge,
 EDGE_RISING = 1  # a rising edge,
 EDGE_ANY = 2  # any edge.
 
-DROP = -(1 << 40)  # a pixel-table entry for "not in the histogram": any sum with it stays < 0
+# Pixel-table entries (int32) for events the histogram does not take. Valid cells are below
+# 2^24 (2048 x 2048 x 2), so a sum of two entries classifies: >= 0 counted, below
+# OUT_OF_BOUNDS_BELOW outside the sensor, otherwise dropped by the map.
+OUT_OF_BOUNDS = -(1 << 30)
+UNMAPPED = -(1 << 26)
+OUT_OF_BOUNDS_BELOW = -(1 << 28)
 
 
 STAGE_CELLS = 4096  # histogram cells staged between two increment passes (fits L1)
@@ -283,11 +288,23 @@ def _add_staged(
     stage: npt.NDArray[np.int64],
     n: int,
     max_count: int,
-) -> None:
+    counts: npt.NDArray[np.int64],
+) -> int:
+    """Add the staged cells to the histogram; count the others. Returns the cells added."""
+    added = 0
+    out_of_bounds = 0
     for k in range(n):
-        cell = _U(stage[_U(k)])
-        value = int(np.int64(hist[cell]))
-        hist[cell] = value + int(value < max_count)
+        cell = int(stage[_U(k)])
+        if cell >= 0:
+            value = int(np.int64(hist[_U(cell)]))
+            hist[_U(cell)] = value + int(value < max_count)
+            added += 1
+        elif cell < OUT_OF_BOUNDS_BELOW:
+            out_of_bounds += 1
+    counts[C_CD] += n - out_of_bounds
+    counts[C_OUT_OF_BOUNDS] += out_of_bounds
+    counts[C_UNMAPPED] += n - out_of_bounds - added
+    return added
 
 
 @numba.njit(cache=True, nogil=True)
@@ -295,13 +312,9 @@ def decode_histogram(
     words: npt.NDArray[np.uint16],
     pos: int,
     end: int,
-    width: int,
-    height: int,
-    row_offset: npt.NDArray[np.int64],
-    column_offset: npt.NDArray[np.int64],
-    lut: npt.NDArray[np.int64] | None,
-    on_offset: int,
-    off_offset: int,
+    row_offset: npt.NDArray[np.int32],
+    payload_offset: npt.NDArray[np.int32],
+    lut: npt.NDArray[np.int32] | None,
     hist: npt.NDArray[np.uint16] | npt.NDArray[np.uint32],
     max_count: int,
     stage: npt.NDArray[np.int64],
@@ -314,16 +327,22 @@ def decode_histogram(
 ) -> tuple[int, int, int, int, int]:
     """Decode ``words[pos:end]``, adding each in-bounds CD event to one cell of ``hist`` (flat).
 
-    The cell of event (x, y, p) is ``row_offset[y] + column_offset[x]`` (separable tables of
-    2048 entries, pre-multiplied by the histogram's strides) or, given a ``lut``,
-    ``lut[row_offset[y] + x]`` (``row_offset[y] = y * width``), plus ``on_offset`` for ON and
-    ``off_offset`` for OFF events. A negative cell (``DROP``) leaves the event out. Counts
-    saturate at ``max_count``. (``lut=None`` compiles a separate, separable-only kernel.)
+    The cell of an event at row y with ADDR_X-style payload ``x | p << 11`` is
+    ``row_offset[y] + payload_offset[x | p << 11]`` (separable tables with the histogram's
+    strides and channel offsets folded in) or, given a ``lut``, ``lut[row_offset[y] + x] +
+    payload_offset[...]`` (a table of 2048 columns per sensor row plus one more row, and
+    ``payload_offset`` holding only the channel offsets). The tables also carry the sensor
+    bounds: entries for x >= width or y >= height are ``OUT_OF_BOUNDS`` and entries the map
+    drops are ``UNMAPPED``, both negative (any sum with them stays negative, and a sum with an
+    ``OUT_OF_BOUNDS`` part stays below ``OUT_OF_BOUNDS_BELOW``). Counts saturate at
+    ``max_count``. ``lut=None`` compiles a separate, separable-only kernel.
 
-    The decode loop only writes each event's cell into ``stage`` (``STAGE_CELLS`` long),
-    branch-free like :func:`decode_arrays`; a second tight loop adds the staged cells to the
-    histogram whenever the stage fills and at the end. Incrementing inside the decode loop
-    costs a branch or a read-modify-write per word; staged, it runs about twice as fast.
+    The decode loop writes the cell of every ADDR_X event, whatever it is, into ``stage``
+    (``STAGE_CELLS`` long), branch-free like :func:`decode_arrays` but lighter: no bounds test,
+    and the current row's offset carried instead of y (y is recovered at the end from the last
+    ADDR_Y word). A second tight loop adds the staged cells when the stage fills and at the end,
+    and counts the out-of-bounds and unmapped ones. Incrementing inside the decode loop costs a
+    branch or a read-modify-write per word; staged, the fused path runs about twice as fast.
 
     Decoding stops before the first word that would set the time beyond ``limit_us``; nothing
     is consumed when the time is beyond it already. A trigger edge matching ``end_at_edge``
@@ -343,28 +362,21 @@ def decode_histogram(
     t = int(state[S_T])
     tbase = int(state[S_TBASE])
     high = int(state[S_HIGH])
-    y = int(state[S_Y])
-    xlim = width if y < height else 0
+    y_start = int(state[S_Y])
+    row = int(row_offset[_U(y_start)])
     base_x = int(state[S_BASE_X])
     pol = int(state[S_POL])
-    channel_step = on_offset - off_offset
     counted = 0
-    counted_vector = 0
     n = 0  # staged cells
-    inside_x = 0
-    x_words = int(counts[0x2])
     closing = -1
     status = STOP_END_OF_INPUT
     i = pos
     while i < end and status == STOP_END_OF_INPUT:
-        block_start = i
         block_end = min(end, i + _BLOCK_WORDS)
-        rare = 0
         acc = 0
         while i < block_end:
             if n >= stage_limit:
-                _add_staged(hist, stage, n, max_count)
-                counted += n
+                counted += _add_staged(hist, stage, n, max_count, counts)
                 n = 0
             # Each fast word stages at most one cell: bound the inner loop by the room left.
             inner_end = min(block_end, i + (stage_limit - n))
@@ -380,20 +392,14 @@ def decode_histogram(
                     status = STOP_WINDOW_END
                     break
                 x = payload & 0x7FF
-                inside = (ty == 0x2) & (x < xlim)
                 if lut is None:
-                    cell = row_offset[_U(y)] + column_offset[_U(x)]
+                    stage[_U(n)] = row + int(payload_offset[_U(payload)])
                 else:
-                    cell = lut[_U((row_offset[_U(y)] + x) & -int(inside))]
-                cell += off_offset + (channel_step & -(payload >> 11))
-                stage[_U(n)] = cell
-                n += inside & (cell >= 0)
-                # Field 0 counts in-bounds ADDR_X events here; ADDR_Y words are derived at flush.
-                acc += ((1 << (ty << 3)) & ~1) + inside + (int(is_tl & (new_t < t)) << _FIELD_BACK)
+                    stage[_U(n)] = int(lut[_U(row + x)]) + int(payload_offset[_U(payload)])
+                n += ty == 0x2
+                acc += (1 << (ty << 3)) + (int(is_tl & (new_t < t)) << _FIELD_BACK)
                 t = t ^ ((t ^ new_t) & -int(is_tl))
-                mask_y = -int(ty == 0x0)
-                y = y ^ ((y ^ x) & mask_y)
-                xlim = xlim ^ ((xlim ^ (width & -int(x < height))) & mask_y)
+                row = row ^ ((row ^ int(row_offset[_U(x)])) & -int(ty == 0x0))
                 i += 1
             if status != STOP_END_OF_INPUT:
                 break
@@ -415,37 +421,29 @@ def decode_histogram(
             elif ty == 0x4 or ty == 0x5:
                 bits = 12 if ty == 0x4 else 8
                 mask = payload if ty == 0x4 else payload & 0xFF
-                channel = off_offset + (channel_step & -pol)
-                n_before = n
-                if xlim != 0 and base_x + bits <= width:
+                polarity_bit = pol << 11
+                if base_x + bits <= 2048:
                     for k in range(bits):
                         x = base_x + k
                         if lut is None:
-                            cell = row_offset[_U(y)] + column_offset[_U(x)]
+                            stage[_U(n)] = row + int(payload_offset[_U(x | polarity_bit)])
                         else:
-                            cell = lut[_U(row_offset[_U(y)] + x)]
-                        stage[_U(n)] = cell + channel
-                        n += ((mask >> k) & 1) & (cell >= 0)
-                    counts[C_CD] += _popcount(mask)
-                    counts[C_UNMAPPED] += _popcount(mask) - (n - n_before)
-                else:
+                            stage[_U(n)] = int(lut[_U(row + x)]) + int(payload_offset[_U(x | polarity_bit)])
+                        n += (mask >> k) & 1
+                else:  # a base pushed past 11 bits: every such x is outside any sensor
                     for k in range(bits):
                         if (mask >> k) & 1:
                             x = base_x + k
-                            if xlim != 0 and x < width:
-                                counts[C_CD] += 1
+                            if x < 2048:
                                 if lut is None:
-                                    cell = row_offset[_U(y)] + column_offset[_U(x)]
+                                    stage[_U(n)] = row + int(payload_offset[_U(x | polarity_bit)])
                                 else:
-                                    cell = lut[_U(row_offset[_U(y)] + x)]
-                                if cell >= 0:
-                                    stage[_U(n)] = cell + channel
-                                    n += 1
-                                else:
-                                    counts[C_UNMAPPED] += 1
+                                    stage[_U(n)] = int(lut[_U(row + x)]) + int(
+                                        payload_offset[_U(x | polarity_bit)]
+                                    )
+                                n += 1
                             else:
                                 counts[C_OUT_OF_BOUNDS] += 1
-                counted_vector += n - n_before
                 base_x += bits
             elif ty == 0x3:
                 base_x = payload & 0x7FF
@@ -465,29 +463,28 @@ def decode_histogram(
                     state[S_LIMIT] = limit
                 n_trig += 1
             counts[ty] += 1
-            rare += 1
             i += 1
-        x_in_block = (acc >> _FIELD_X) & 0xFFFF
-        tl_in_block = (acc >> _FIELD_TL) & 0xFFFF
-        counts[0x0] += (i - block_start) - rare - x_in_block - tl_in_block
-        counts[0x2] += x_in_block
-        counts[0x6] += tl_in_block
-        counts[C_TIME_BACKWARDS] += (acc >> _FIELD_BACK) & 0xFFFF
-        inside_x += acc & 0xFFFF
-    _add_staged(hist, stage, n, max_count)
-    counted += n
-    counts[C_CD] += inside_x
-    counts[C_OUT_OF_BOUNDS] += (counts[0x2] - x_words) - inside_x
-    counts[C_UNMAPPED] += inside_x - (counted - counted_vector)
+        _flush(acc, counts)
+    counted += _add_staged(hist, stage, n, max_count, counts)
     if status == STOP_WINDOW_END:
         state[S_LIMIT] = NO_LIMIT
     state[S_T] = t
     state[S_TBASE] = tbase
     state[S_HIGH] = high
-    state[S_Y] = y
+    state[S_Y] = _last_y(words, pos, i, y_start)
     state[S_BASE_X] = base_x
     state[S_POL] = pol
     return i, counted, n_trig, status, closing
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _last_y(words: npt.NDArray[np.uint16], start: int, stop: int, y: int) -> int:
+    """The row after ``words[start:stop]``: the last ADDR_Y word's, else ``y``."""
+    for k in range(stop - 1, start - 1, -1):
+        w = _word(words, k)
+        if (w >> 12) == 0x0:
+            return w & 0x7FF
+    return y
 
 
 @numba.njit(cache=True, nogil=True)

@@ -197,7 +197,8 @@ class PixelMap:
             msg = f"output size {out_width}x{out_height} must be positive"
             raise ValueError(msg)
         self._tables: dict[
-            tuple[int, int], tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64] | None]
+            tuple[int, int, int, int],
+            tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32] | None],
         ] = {}
         if lut is not None:
             table = np.asarray(lut)
@@ -287,26 +288,39 @@ class PixelMap:
         return cls(table.shape[1], table.shape[0], out_width, out_height, lut=table)
 
     def _kernel_tables(
-        self, stride_row: int, stride_column: int
-    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64] | None]:
-        """Tables for the kernel, with the histogram's element strides folded in."""
-        key = (stride_row, stride_column)
+        self, stride_row: int, stride_column: int, on_offset: int, off_offset: int
+    ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32] | None]:
+        """The kernel's tables, with a histogram layout's strides and channel offsets folded in."""
+        key = (stride_row, stride_column, on_offset, off_offset)
         cached = self._tables.get(key)
-        if cached is None:
-            row_offset = np.full(2048, _dec.DROP, dtype=np.int64)
-            column_offset = np.full(2048, _dec.DROP, dtype=np.int64)
-            if self._lut is None:
-                rows, columns = self._rows, self._columns
-                row_offset[: rows.size] = np.where(rows >= 0, rows * stride_row, _dec.DROP)
-                column_offset[: columns.size] = np.where(columns >= 0, columns * stride_column, _dec.DROP)
-                lut = None
-            else:
-                row_offset[:] = 0
-                row_offset[: self.sensor_height] = np.arange(self.sensor_height) * self.sensor_width
-                out_row, out_column = np.divmod(self._lut, self.out_width)
-                lut = np.where(self._lut >= 0, out_row * stride_row + out_column * stride_column, _dec.DROP)
-            cached = (row_offset, column_offset, lut)
-            self._tables[key] = cached
+        if cached is not None:
+            return cached
+        width, height = self.sensor_width, self.sensor_height
+        x = np.arange(2048)
+        # Indexed by an ADDR_X payload: x in bits 10..0, polarity in bit 11.
+        channel = np.where(np.arange(4096) >> 11, on_offset, off_offset)
+        if self._lut is None:
+            columns = np.full(2048, _dec.OUT_OF_BOUNDS, dtype=np.int64)
+            columns[:width] = np.where(self._columns >= 0, self._columns * stride_column, _dec.UNMAPPED)
+            rows = np.full(2048, _dec.OUT_OF_BOUNDS, dtype=np.int64)
+            rows[:height] = np.where(self._rows >= 0, self._rows * stride_row, _dec.UNMAPPED)
+            columns_twice = np.tile(columns, 2)
+            payload_offset = np.where(columns_twice >= 0, columns_twice + channel, columns_twice)
+            lut = None
+        else:
+            # 2048 columns per sensor row (any 11-bit x), one more row for any y >= height.
+            rows = np.where(x < height, x, height) * 2048
+            table = np.full((height + 1, 2048), _dec.OUT_OF_BOUNDS, dtype=np.int64)
+            out_row, out_column = np.divmod(self._lut.reshape(height, width), self.out_width)
+            table[:height, :width] = np.where(
+                self._lut.reshape(height, width) >= 0,
+                out_row * stride_row + out_column * stride_column,
+                _dec.UNMAPPED,
+            )
+            payload_offset = channel
+            lut = table.reshape(-1).astype(np.int32)
+        cached = (rows.astype(np.int32), payload_offset.astype(np.int32), lut)
+        self._tables[key] = cached
         return cached
 
 
@@ -597,7 +611,7 @@ class Evt3Decoder:
         edge_mode = _EDGE_MODES[end_at_edge]
         earlier_edge_end = int(self._state[_dec.S_LIMIT])  # an edge met by an earlier call
         triggers, counted, closing, complete = self._run_window(
-            (flat, max_count, on_offset, off_offset), pixel_map._kernel_tables(stride_row, stride_column),
+            (flat, max_count), pixel_map._kernel_tables(stride_row, stride_column, on_offset, off_offset),
             limit, edge_mode,
         )  # fmt: skip
         window_end = min(limit, earlier_edge_end, int(self._state[_dec.S_LIMIT]))
@@ -614,14 +628,14 @@ class Evt3Decoder:
 
     def _run_window(
         self,
-        output: tuple[npt.NDArray[Any], int, int, int],
-        tables: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64] | None],
+        output: tuple[npt.NDArray[Any], int],
+        tables: tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32] | None],
         limit: int,
         edge_mode: int,
     ) -> tuple[npt.NDArray[np.uint64], int, int, bool]:
         """Run the histogram kernel over the pending input: (trigger rows, events, closing, complete)."""
-        flat, max_count, on_offset, off_offset = output
-        row_offset, column_offset, lut = tables
+        flat, max_count = output
+        row_offset, payload_offset, lut = tables
         triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
         n_trig = 0
         counted = 0
@@ -633,9 +647,8 @@ class Evt3Decoder:
             else:
                 words, pos = _NO_WORDS, 0
             pos, events, n_trig, status, closing_here = _dec.decode_histogram(
-                words, pos, words.size, self.width, self.height, row_offset, column_offset, lut,
-                on_offset, off_offset, flat, max_count, self._stage, limit, edge_mode, triggers, n_trig,
-                self._state, self._counts,
+                words, pos, words.size, row_offset, payload_offset, lut, flat, max_count, self._stage,
+                limit, edge_mode, triggers, n_trig, self._state, self._counts,
             )  # fmt: skip
             counted += events
             if closing_here >= 0 and closing < 0:

@@ -425,7 +425,8 @@ def test_fused_windows_match_the_reference(
     stats = decoder.stats
     assert stats.out_of_bounds == ref.out_of_bounds
     assert stats.time_backwards == ref.backwards
-    assert stats.words == len(words)
+    assert stats.words == position  # consumed words; the rest waits for the next window
+    assert stats.pending_bytes == 2 * (len(words) - position)
 
 
 @SETTINGS
