@@ -166,7 +166,7 @@ def decode_arrays(
     tbase = int(state[S_TBASE])
     high = int(state[S_HIGH])
     y16 = int(state[S_Y]) << 16
-    xlim = width if state[S_Y] < height else 0  # x must be below this: 0 when y is out of range
+    height16 = height << 16  # y16 < height16: y is in bounds (no y-bounds state to carry)
     base_x = int(state[S_BASE_X])
     pol = int(state[S_POL])
     n = n_out
@@ -186,15 +186,12 @@ def decode_arrays(
                 payload = w & 0xFFF
                 x = payload & 0x7FF
                 out[_U(2 * n)] = t
-                out[_U(2 * n + 1)] = x | y16 | ((payload >> 11) << 32)
-                n += (ty == 0x2) & (x < xlim)
+                out[_U(2 * n + 1)] = x | y16 | ((w & 0x800) << 21)
+                n += (ty == 0x2) & (x < width) & (y16 < height16)
                 new_t = tbase | payload
                 acc += (1 << (ty << 3)) + (int((ty == 0x6) & (new_t < t)) << _FIELD_BACK)
-                is_tl = -int(ty == 0x6)
-                t = t ^ ((t ^ new_t) & is_tl)
-                is_y = -int(ty == 0x0)
-                y16 = y16 ^ ((y16 ^ (x << 16)) & is_y)
-                xlim = xlim ^ ((xlim ^ (width & -int(x < height))) & is_y)
+                t = t ^ ((t ^ new_t) & -int(ty == 0x6))
+                y16 = y16 ^ ((y16 ^ (x << 16)) & -int(ty == 0x0))
                 i += 1
             if i >= block_end:
                 break
@@ -217,7 +214,8 @@ def decode_arrays(
                 mask = payload if ty == 0x4 else payload & 0xFF
                 row = y16 | (pol << 32)
                 n_before = n
-                if xlim != 0 and base_x + bits <= width:
+                y_inside = y16 < height16
+                if y_inside and base_x + bits <= width:
                     for k in range(bits):
                         out[_U(2 * n)] = t
                         out[_U(2 * n + 1)] = row | (base_x + k)
@@ -225,7 +223,7 @@ def decode_arrays(
                 else:
                     for k in range(bits):
                         if (mask >> k) & 1:
-                            if xlim != 0 and base_x + k < width:
+                            if y_inside and base_x + k < width:
                                 out[_U(2 * n)] = t
                                 out[_U(2 * n + 1)] = row | (base_x + k)
                                 n += 1

@@ -501,27 +501,41 @@ class Evt3Decoder:
         self, words: npt.NDArray[np.uint16], pos: int
     ) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
         end = words.size
-        rows = _Rows(min(end - pos, _SLICE_WORDS) + 16)
         triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
-        n_cd = n_trig = 0
+        if end - pos <= _SLICE_WORDS:
+            # The common case, a driver packet: one call, one plain allocation, no growth.
+            cd = np.empty(2 * (end - pos + 16), dtype=np.uint64)
+            done, n_cd, n_trig = _dec.decode_arrays(
+                words, pos, end, self.width, self.height, cd, 0, triggers, 0, self._state, self._counts
+            )
+            if done == end:
+                cd.resize(2 * n_cd, refcheck=False)
+                triggers.resize(2 * n_trig, refcheck=False)
+                return np.frombuffer(cd, CD_DTYPE), np.frombuffer(triggers, TRIGGER_DTYPE)
+            rows = _Rows(cd)
+            pos = done
+        else:
+            rows = _Rows(np.empty(0, dtype=np.uint64), mapped_rows=_SLICE_WORDS + 16)
+            n_cd = n_trig = 0
         while pos < end:
             # One event per word at most, except vectors (checked by the kernel): a slice always
             # fits, and memory grows with the output, not with the worst case of the input.
             slice_end = min(end, pos + _SLICE_WORDS)
             rows.reserve(n_cd + (slice_end - pos) + 16)
             buffer = rows.buffer()
-            pos, n_cd, n_trig = _dec.decode_arrays(
+            done, n_cd, n_trig = _dec.decode_arrays(
                 words, pos, slice_end, self.width, self.height, buffer, n_cd, triggers, n_trig,
                 self._state, self._counts,
             )  # fmt: skip
             del buffer  # a mapped buffer cannot grow while a view of it is alive
-            if pos < slice_end:
+            if done < slice_end:
                 if 2 * n_trig == triggers.size:
                     triggers = _grown(triggers)
                 else:  # vectors outran one event per word: room for 2 per word left in the slice
-                    rows.reserve(n_cd + 2 * (slice_end - pos) + 16)
+                    rows.reserve(n_cd + 2 * (slice_end - done) + 16)
+            pos = done
         triggers.resize(2 * n_trig, refcheck=False)
-        return rows.finish(n_cd).view(CD_DTYPE), triggers.view(TRIGGER_DTYPE)
+        return np.frombuffer(rows.finish(n_cd), CD_DTYPE), np.frombuffer(triggers, TRIGGER_DTYPE)
 
     def scan_triggers(self, data: Any = b"") -> npt.NDArray[np.void]:
         """Decode the next piece of the stream for time and trigger edges only (no CD output).
@@ -550,7 +564,7 @@ class Evt3Decoder:
                     break
                 triggers = _grown(triggers)
             triggers.resize(2 * n_trig, refcheck=False)
-            parts.append(triggers.view(TRIGGER_DTYPE))
+            parts.append(np.frombuffer(triggers, TRIGGER_DTYPE))
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def decode_window(
@@ -620,7 +634,7 @@ class Evt3Decoder:
         return WindowResult(
             complete=complete,
             events=counted,
-            triggers=triggers.view(TRIGGER_DTYPE),
+            triggers=np.frombuffer(triggers, TRIGGER_DTYPE),
             end_t_us=None if window_end == _dec.NO_LIMIT else window_end,
             closing_edge=None if closing < 0 else closing,
             t_us=self._time_us(),
@@ -673,33 +687,31 @@ _NO_WORDS: Final = np.empty(0, dtype=np.uint16)
 
 
 _SLICE_WORDS: Final = 1 << 22  # words decoded per kernel call into arrays (64 MB of output room)
-_MAPPED_BYTES: Final = 16 << 20  # output buffers from this size up are anonymous memory maps
 
 
 class _Rows:
     """A growing output buffer of 16-byte rows (CD or trigger records, as uint64 pairs).
 
-    Small buffers are plain arrays (recycled heap memory: no page faults for small packets).
-    Large ones are private anonymous memory maps, which grow and shrink with ``mremap``: no
-    copy, no zero-fill, and pages that are never written never take memory.
+    Either a plain array (recycled heap memory: no page faults for small packets; grows by
+    copying, which only vector-dense streams need), or, for inputs of more than one slice, a
+    private anonymous memory map that grows and shrinks with ``mremap``: no copy, no
+    zero-fill, and pages that are never written never take memory.
     """
 
-    def __init__(self, rows: int) -> None:
-        self.capacity = max(int(rows), 1)
+    def __init__(self, array: npt.NDArray[np.uint64], mapped_rows: int = 0) -> None:
         self._map: mmap.mmap | None = None
-        self._array: npt.NDArray[np.uint64] | None = None
-        if 16 * self.capacity >= _MAPPED_BYTES and hasattr(mmap, "MAP_PRIVATE"):
-            self._map = mmap.mmap(-1, 16 * self.capacity, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        self._array = array
+        self.capacity = array.size // 2
+        if mapped_rows and hasattr(mmap, "MAP_PRIVATE"):
+            self._map = mmap.mmap(-1, 16 * mapped_rows, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
             if hasattr(mmap, "MADV_HUGEPAGE"):
                 self._map.madvise(mmap.MADV_HUGEPAGE)
-        else:
-            self._array = np.empty(2 * self.capacity, dtype=np.uint64)
+            self.capacity = mapped_rows
 
     def buffer(self) -> npt.NDArray[np.uint64]:
         """The whole buffer as flat uint64 (two per row); drop it before :meth:`reserve`."""
         if self._map is not None:
             return np.frombuffer(self._map, dtype=np.uint64)
-        assert self._array is not None
         return self._array
 
     def reserve(self, rows: int) -> None:
@@ -710,7 +722,6 @@ class _Rows:
         if self._map is not None:
             self._map.resize(16 * capacity)
         else:
-            assert self._array is not None
             grown = np.empty(2 * capacity, dtype=np.uint64)
             grown[: self._array.size] = self._array
             self._array = grown
@@ -721,7 +732,6 @@ class _Rows:
         if self._map is not None:
             self._map.resize(16 * max(rows, 1))
             return np.frombuffer(self._map, dtype=np.uint64, count=2 * rows)
-        assert self._array is not None
         self._array.resize(2 * rows, refcheck=False)
         return self._array
 
