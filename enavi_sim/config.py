@@ -125,6 +125,7 @@ class ExpertParams:
         target_distance_m: the distance the operator keeps to the person.
         reaction_delay_s: perception-to-stick delay.
         gain_linear_per_m: forward speed per metre of distance error, m/s per m.
+        gain_opening: forward speed per m/s at which the gap to the person opens.
         gain_angular_per_rad: turn rate per radian of bearing, rad/s per rad.
         stick_time_constant_s: how fast the hand moves the stick.
         jitter: standard deviation of the hand's tremor on each axis (stick units).
@@ -144,7 +145,8 @@ class ExpertParams:
 
     target_distance_m: float = 1.7
     reaction_delay_s: float = 0.25
-    gain_linear_per_m: float = 0.9
+    gain_linear_per_m: float = 1.0
+    gain_opening: float = 0.6
     gain_angular_per_rad: float = 1.8
     stick_time_constant_s: float = 0.12
     jitter: float = 0.02
@@ -268,8 +270,8 @@ class WorldConfig:
 
     event_width: int = 640
     event_height: int = 360
-    rgb_width: int = 480
-    rgb_height: int = 384
+    rgb_width: int = 400
+    rgb_height: int = 320
     event_hfov_deg: float = 75.0
     event_cy_fraction: float = 0.58
     rgb_hfov_deg: float = 82.0

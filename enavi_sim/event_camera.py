@@ -1,6 +1,7 @@
 """The event sensor, modelled as v2e does (Hu, Liu and Delbruck, 2021), per pixel and seeded.
 
-Input: radiance images rendered at sub-frame times (a few per 33 ms frame, more when the image
+Input: radiance images (column-major, ``(width, height, 1)`` as :mod:`enavi_sim.render` paints
+them; every per-pixel state array here has that layout too) rendered at sub-frame times (a few per 33 ms frame, more when the image
 moves fast), fed one by one (:meth:`EventSensor.feed`); :meth:`EventSensor.take` returns the
 events gathered since the last call. Per pixel and per sub-frame interval ``dt``:
 
@@ -9,9 +10,14 @@ events gathered since the last call. Per pixel and per sub-frame interval ``dt``
    near-black pixels do not turn noise into huge log swings.
 2. Photoreceptor low-pass: a first-order filter whose cutoff falls with intensity, v2e's
    ``f = cutoff_hz * (DN + 20) / 275`` with ``DN`` the pixel's brightness on a 0-255 scale of
-   normal-light white. The filter is kept stable and smooth: ``tau = max(1 / (2 pi f), 3 dt)``,
-   i.e. at least three sub-frame intervals, so the Euler update gain ``dt / tau`` never exceeds
-   1/3 (bright pixels then follow with a lag of three sub-frames at most).
+   normal-light white (``tau = 1 / (2 pi f)``: ~1 ms in a lit room, ~10 ms in the dark). v2e
+   updates it with the forward-Euler gain ``dt / tau``, which is stable and accurate only while
+   ``tau`` spans at least three sub-frame intervals; at tens of sub-frames per second that holds
+   in the dark but not in the light. The update here is the exact one of a first-order filter,
+   ``gain = 1 - exp(-dt / tau)``: stable for every ``tau`` and ``dt`` (the gain stays in (0, 1)),
+   equal to v2e's where ``tau >= 3 dt``, and transparent where the photoreceptor is faster than
+   a sub-frame. Low light thus really costs bandwidth (events lag and smear by ~``tau``), bright
+   light does not.
 3. Change detection: an ON (OFF) event each time the filtered log intensity rises (falls) by the
    pixel's threshold from its memorised reference; thresholds are per pixel,
    ``N(threshold, threshold_sigma)`` (mismatch). Several crossings in one interval give several
@@ -22,10 +28,12 @@ events gathered since the last call. Per pixel and per sub-frame interval ``dt``
 5. Leak: the reference drifts down by ``leak_rate_hz * threshold_on`` per second (per-pixel rates
    with ``leak_jitter`` spread), so a static pixel emits ON events at about ``leak_rate_hz``.
 6. Shot noise: extra events at ``shot_noise_dark_hz / (1 + DN / shot_noise_half_dn)`` per pixel,
-   ON and OFF alike, rising in the dark (a few Hz in low light) and vanishing in bright light; each
-   one moves the pixel's reference by its threshold, as in v2e.
+   ON and OFF alike, rising in the dark (a few Hz in low light) and vanishing in bright light. A
+   noise event resets its pixel as any event does: the reference moves to the pixel's current
+   level (moving it by a whole threshold instead, as v2e does, makes every noise event echo with
+   a second one of the other polarity).
 
-Events of one frame interval come out sorted by time. A readout limit (``max_events_per_s``)
+A readout limit (``max_events_per_s``)
 drops events beyond the sensor's bandwidth, as the EVK4's event-rate controller would; drops are
 counted.
 
@@ -45,7 +53,7 @@ from enavi_sim.errors import SimError
 
 __all__ = ["PHOTOCURRENT_UNITS_PER_WHITE", "EventBatch", "EventCameraParams", "EventSensor"]
 
-PHOTOCURRENT_UNITS_PER_WHITE = 10_000.0
+PHOTOCURRENT_UNITS_PER_WHITE = 100_000.0
 """Photocurrent of a white surface under normal light, in the units of ``lin_log_threshold``."""
 _DN_PER_WHITE = 255.0
 
@@ -105,7 +113,7 @@ class EventCameraParams:
 
 @dataclasses.dataclass
 class EventBatch:
-    """CD events of one interval, sorted by time.
+    """CD events of one interval (not sorted: see :meth:`EventSensor.take`).
 
     Attributes:
         t_s: (N,) float64 simulation time of each event.
@@ -133,9 +141,33 @@ def _lin_log(photocurrent: float, threshold: float, log_threshold: float) -> flo
     return photocurrent * log_threshold / threshold
 
 
+_LOG_MANTISSA_BITS = 10
+_LOG_TABLE = np.log1p(np.arange((1 << _LOG_MANTISSA_BITS) + 1) / (1 << _LOG_MANTISSA_BITS)).astype(np.float64)
+"""ln(1 + m) at 1024 mantissa steps: with linear interpolation, ln() to 1.2e-7 (thresholds are 0.2)."""
+
+
+_EXP_RANGE = 12.0
+_EXP_STEPS = 1536
+_EXP_STEPS_PER_UNIT = _EXP_STEPS / _EXP_RANGE
+_GAIN_TABLE = -np.expm1(-np.arange(_EXP_STEPS + 1) / _EXP_STEPS_PER_UNIT).astype(np.float64)
+"""1 - exp(-x) for x in [0, 12] (beyond: 1), interpolated linearly (error < 1e-5)."""
+
+
+@numba.njit(cache=True, inline="always")
+def _fast_log(bits: np.int32, table: FloatArray) -> float:
+    """ln of a positive float32 given its bit pattern: exponent plus an interpolated table."""
+    exponent = ((bits >> 23) & 0xFF) - 127
+    index = (bits >> 13) & 0x3FF
+    fraction = (bits & 0x1FFF) * (1.0 / 8192.0)
+    low = table[index]
+    return exponent * 0.6931471805599453 + low + (table[index + 1] - low) * fraction
+
+
 @numba.njit(cache=True, fastmath=True)
 def _update(  # noqa: PLR0913 - one fused kernel
     radiance: Float32Array,
+    log_table: FloatArray,
+    exp_table: FloatArray,
     scale: float,
     dn_scale: float,
     t0: float,
@@ -160,33 +192,43 @@ def _update(  # noqa: PLR0913 - one fused kernel
     Returns:
         (end, dropped): the index after the last event written, and events that did not fit.
     """
-    height, width = lp.shape
+    width, height = lp.shape
     capacity = out_t.shape[0]
     log_threshold = math.log(lin_log_threshold)
     linear_slope = log_threshold / lin_log_threshold
-    # v2e's cutoff f = cutoff_hz (DN + 20) / 275; Euler gain dt / tau = 2 pi f dt, capped at 1/3
+    log_scale = math.log(scale)
+    value_threshold = lin_log_threshold / scale
+    bits = radiance.reshape(-1).view(np.int32)
+    # v2e's cutoff f = cutoff_hz (DN + 20) / 275, so dt / tau = 2 pi f dt
     gain_per_dn = 2.0 * math.pi * cutoff_hz * dt / 275.0
     leak_scale = dt
     n = start
     dropped = 0
-    for yy in range(height):
-        for xx in range(width):
-            value = radiance[yy, xx, 0]
+    for xx in range(width):
+        for yy in range(height):
+            value = radiance[xx, yy, 0]
             photocurrent = value * scale
             target = (
                 math.log(photocurrent) if photocurrent > lin_log_threshold else photocurrent * linear_slope
             )
-            gain = min(gain_per_dn * (value * dn_scale + 20.0), 1.0 / 3.0)
-            old = lp[yy, xx]
+            # exact first-order update: gain = 1 - exp(-dt / tau), from a table
+            x = gain_per_dn * (value * dn_scale + 20.0) * _EXP_STEPS_PER_UNIT
+            if x >= _EXP_STEPS:
+                gain = 1.0
+            else:
+                index = int(x)
+                low = exp_table[index]
+                gain = low + (exp_table[index + 1] - low) * (x - index)
+            old = lp[xx, yy]
             new = old + gain * (target - old)
-            lp[yy, xx] = new
-            on = theta_on[yy, xx]
-            leak_step = leak_hz[yy, xx] * on * leak_scale
-            reference = ref[yy, xx] - leak_step
+            lp[xx, yy] = new
+            on = theta_on[xx, yy]
+            leak_step = leak_hz[xx, yy] * on * leak_scale
+            reference = ref[xx, yy] - leak_step
             diff_new = new - reference
-            off = theta_off[yy, xx]
+            off = theta_off[xx, yy]
             if diff_new < on and diff_new > -off:
-                ref[yy, xx] = reference
+                ref[xx, yy] = reference
                 continue
             # the reference leaked during the interval: the old difference was a little smaller
             diff_old = old - (reference + leak_step)
@@ -203,9 +245,9 @@ def _update(  # noqa: PLR0913 - one fused kernel
                 fraction = (k * step - diff_old) / span if abs(span) > 1e-12 else 1.0
                 fraction = min(max(fraction, 0.0), 1.0)
                 t = t0 + fraction * dt
-                if t - t_last[yy, xx] < refractory_s:
+                if t - t_last[xx, yy] < refractory_s:
                     continue
-                t_last[yy, xx] = t
+                t_last[xx, yy] = t
                 if n >= capacity:
                     dropped += 1
                     continue
@@ -214,24 +256,16 @@ def _update(  # noqa: PLR0913 - one fused kernel
                 out_y[n] = yy
                 out_p[n] = polarity
                 n += 1
-            ref[yy, xx] = reference + crossings * step
+            ref[xx, yy] = reference + crossings * step
     return n, dropped
 
 
 @numba.njit(cache=True)
 def _apply_noise_resets(
-    xs: npt.NDArray[np.int64],
-    ys: npt.NDArray[np.int64],
-    polarity: npt.NDArray[np.uint8],
-    ref: Float32Array,
-    theta_on: Float32Array,
-    theta_off: Float32Array,
+    xs: npt.NDArray[np.int64], ys: npt.NDArray[np.int64], lp: Float32Array, ref: Float32Array
 ) -> None:
     for i in range(xs.shape[0]):
-        if polarity[i] == 1:
-            ref[ys[i], xs[i]] += theta_on[ys[i], xs[i]]
-        else:
-            ref[ys[i], xs[i]] -= theta_off[ys[i], xs[i]]
+        ref[xs[i], ys[i]] = lp[xs[i], ys[i]]
 
 
 class EventSensor:
@@ -259,7 +293,7 @@ class EventSensor:
         self._rng = rng
         self._scale = illumination * PHOTOCURRENT_UNITS_PER_WHITE
         self._dn_scale = illumination * _DN_PER_WHITE
-        shape = (height, width)
+        shape = (width, height)  # column-major, like the renderer's images
         floor = 0.25 * min(params.threshold_on, params.threshold_off)
         self._theta_on = np.maximum(
             rng.normal(params.threshold_on, params.threshold_sigma, shape), floor
@@ -318,8 +352,8 @@ class EventSensor:
         self._dropped = 0
 
     def _check(self, radiance: Float32Array) -> None:
-        if radiance.shape != (self.height, self.width, 1) or radiance.dtype != np.float32:
-            msg = f"radiance must be float32 ({self.height}, {self.width}, 1), got {radiance.dtype} {radiance.shape}"
+        if radiance.shape != (self.width, self.height, 1) or radiance.dtype != np.float32:
+            msg = f"radiance must be float32 ({self.width}, {self.height}, 1), got {radiance.dtype} {radiance.shape}"
             raise ValueError(msg)
 
     def feed(self, t_s: float, radiance: Float32Array) -> None:
@@ -343,6 +377,8 @@ class EventSensor:
             self._grow(self._count, self._count + self.width * self.height)
         self._count, lost = _update(
             radiance,
+            _LOG_TABLE,
+            _GAIN_TABLE,
             self._scale,
             self._dn_scale,
             self._t_s,
@@ -364,31 +400,32 @@ class EventSensor:
         np.copyto(self._last_radiance, radiance)
 
     def take(self) -> EventBatch:
-        """The events since the previous ``take`` (or ``reset``), shot noise included, sorted."""
+        """The events since the previous ``take`` (or ``reset``), shot noise included.
+
+        Sub-frame events come in sub-frame order (each sub-frame's in pixel-scan order) and the
+        shot-noise events after them: sort by time where order matters
+        (:func:`enavi_sim.stream.readout_sorted` does, for the EVT 3.0 stream).
+        """
         if self._t_s is None or self._last_radiance is None or self._taken_until_s is None:
             msg = "EventSensor.reset() must be called with the first image"
             raise RuntimeError(msg)
-        params = self.params
         n = self._count
-        t_noise, x_noise, y_noise, p_noise = self._shot_noise(
-            self._taken_until_s, self._t_s, self._last_radiance
-        )
+        t_noise, x_noise, y_noise, p_noise = self._shot_noise(self._taken_until_s, self._t_s, self._last_radiance)
         t = np.concatenate([self._buffers[0][:n], t_noise])
         x = np.concatenate([self._buffers[1][:n], x_noise])
         y = np.concatenate([self._buffers[2][:n], y_noise])
         p = np.concatenate([self._buffers[3][:n], p_noise])
-        order = np.argsort(t, kind="stable")
         dropped = self._dropped
-        limit = int(params.max_events_per_s * (self._t_s - self._taken_until_s))
-        if len(order) > limit:
-            dropped += len(order) - limit
-            order = np.sort(self._rng.choice(order, size=limit, replace=False))
-            order = order[np.argsort(t[order], kind="stable")]
+        limit = int(self.params.max_events_per_s * (self._t_s - self._taken_until_s))
+        if len(t) > limit:
+            dropped += len(t) - limit
+            keep = np.sort(self._rng.choice(len(t), size=limit, replace=False))
+            t, x, y, p = t[keep], x[keep], y[keep], p[keep]
         self.dropped_total += dropped
         self._count = 0
         self._dropped = 0
         self._taken_until_s = self._t_s
-        return EventBatch(t_s=t[order], x=x[order], y=y[order], p=p[order], dropped=dropped)
+        return EventBatch(t_s=t, x=x, y=y, p=p, dropped=dropped)
 
     def _grow(self, keep: int, needed: int) -> None:
         capacity = self._capacity
@@ -418,8 +455,8 @@ class EventSensor:
         count = int(self._rng.poisson(expected))
         pixels = np.searchsorted(cumulative, self._rng.random(count) * cumulative[-1], side="right")
         pixels = np.minimum(pixels, rate.size - 1)
-        ys, xs = np.divmod(pixels, self.width)
+        xs, ys = np.divmod(pixels, self.height)
         times = t0 + (t1 - t0) * self._rng.random(count)
         polarity = (self._rng.random(count) < 0.5).astype(np.uint8)
-        _apply_noise_resets(xs, ys, polarity, self._ref, self._theta_on, self._theta_off)
+        _apply_noise_resets(xs, ys, self._lp, self._ref)
         return times, xs.astype(np.uint16), ys.astype(np.uint16), polarity

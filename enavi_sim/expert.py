@@ -5,8 +5,8 @@ What the operator does, at the joystick's rate:
 - perceive: the person's distance and bearing as seen ``reaction_delay_s`` ago, misjudged by a
   slowly varying error; only while the person is in the camera's view (the operator drives from
   the first-person feed);
-- decide: forward stick proportional to the distance error beyond ``target_distance_m`` (never
-  backwards by more than a nudge), turn stick proportional to the bearing; when the person is out
+- decide: forward stick proportional to the distance error beyond ``target_distance_m`` plus a
+  share of how fast the gap is opening (never backwards by more than a nudge), turn stick proportional to the bearing; when the person is out
   of view, no forward stick and a slow turn towards where they were last seen; a short look at
   obstacles right ahead slows down and steers away;
 - act: the hand moves the stick with a first-order lag and a tremor (jitter); the joystick driver
@@ -132,7 +132,12 @@ class Teleoperator:
             bearing = seen.bearing_rad + self._bearing_error
             distance = seen.distance_m * (1.0 + self._distance_error)
             self._last_seen_bearing = bearing
-            want_v = p.gain_linear_per_m * (distance - p.target_distance_m)
+            # how fast the gap opens, judged over the last half second of what was seen
+            earlier = self._perceived(t_s - 0.5)
+            opening = 0.0
+            if earlier is not None and earlier.visible and seen.t_s > earlier.t_s:
+                opening = (seen.distance_m - earlier.distance_m) / (seen.t_s - earlier.t_s)
+            want_v = p.gain_linear_per_m * (distance - p.target_distance_m) + p.gain_opening * opening
             want_v = max(want_v, -0.1)
             want_omega = p.gain_angular_per_rad * bearing
         else:

@@ -165,13 +165,14 @@ def render(
         dynamic_prisms: (N, PRISM_FIELDS) prisms that move (the person's limbs and body).
         spheres: (M, SPHERE_FIELDS) spheres (the person's head), at most 4.
         boards: (K, BOARD_FIELDS) planar checkerboards (calibration episodes), else (0, 14).
-        out: (height, width, C) float32; C = 1 renders luminance, C = 3 renders linear RGB.
+        out: (width, height, C) float32, column-major (``out[u, v]`` is column u, row v: the
+            renderer paints column by column); C = 1 renders luminance, C = 3 linear RGB.
         scratch: buffers for ``view.width`` columns.
 
     Returns:
         ``out``, filled.
     """
-    if out.shape[0] != view.height or out.shape[1] != view.width or out.shape[2] not in (1, 3):
+    if out.shape[0] != view.width or out.shape[1] != view.height or out.shape[2] not in (1, 3):
         msg = f"output buffer {out.shape} does not fit a {view.width}x{view.height} view"
         raise ValueError(msg)
     if scratch.width != view.width:
@@ -419,29 +420,32 @@ def _sample(
     return (a * (1.0 - fu) + b * fu) * (1.0 - fv) + (c * (1.0 - fu) + d * fu) * fv
 
 
+_COORD_BIAS = float(1 << 22)
+"""Added to texel coordinates so that truncation is floor (a multiple of every level's size)."""
+
+
 @numba.njit(cache=True, inline="always")
-def _sample_luma(
-    luma: Float32Array, offsets: npt.NDArray[np.int64], tex: int, level: int, u_texels: float, v_texels: float
-) -> float:
+def _sample_luma(luma: Float32Array, offsets: npt.NDArray[np.int64], tex: int, level: int, u_texels: float, v_texels: float) -> float:
     size = TEXTURE_SIZE >> level
     mask = size - 1
     scale = 1.0 / (1 << level)
-    uu = u_texels * scale - 0.5
-    vv = v_texels * scale - 0.5
-    iu = math.floor(uu)
-    iv = math.floor(vv)
+    uu = u_texels * scale + (_COORD_BIAS - 0.5)
+    vv = v_texels * scale + (_COORD_BIAS - 0.5)
+    iu = int(uu)
+    iv = int(vv)
     fu = uu - iu
     fv = vv - iv
-    u0 = int(iu) & mask
-    v0 = int(iv) & mask
-    u1 = (u0 + 1) & mask
-    row0 = offsets[tex, level] // 4 + v0 * size
-    row1 = offsets[tex, level] // 4 + ((v0 + 1) & mask) * size
+    u0 = iu & mask
+    u1 = (iu + 1) & mask
+    base = offsets[tex, level] >> 2
+    row0 = base + (iv & mask) * size
+    row1 = base + ((iv + 1) & mask) * size
     a = luma[row0 + u0]
     b = luma[row0 + u1]
     c = luma[row1 + u0]
     d = luma[row1 + u1]
-    return (a + (b - a) * fu) * (1.0 - fv) + (c + (d - c) * fu) * fv
+    top = a + (b - a) * fu
+    return top + ((c + (d - c) * fu) - top) * fv
 
 
 @numba.njit(cache=True, inline="always")
@@ -460,10 +464,10 @@ def _put(
 ) -> None:
     channels = out.shape[2]
     if channels == 1:
-        out[v, u, 0] = shade * _sample_luma(luma, offsets, tex, level, tu, tv)
+        out[u, v, 0] = shade * _sample_luma(luma, offsets, tex, level, tu, tv)
     else:
         for ch in range(channels):
-            out[v, u, ch] = shade * _sample(texels, offsets, tex, level, tu, tv, ch)
+            out[u, v, ch] = shade * _sample(texels, offsets, tex, level, tu, tv, ch)
 
 
 @numba.njit(cache=True, parallel=True, fastmath=True)
@@ -493,8 +497,8 @@ def _paint(  # noqa: PLR0915, PLR0912, C901 - one fused kernel
     out: Float32Array,
 ) -> None:
     """Paint every column: ceiling, wall, floor, then the prisms far to near, then spheres/boards."""
-    height = out.shape[0]
-    width = out.shape[1]
+    width = out.shape[0]
+    height = out.shape[1]
     channels = out.shape[2]
     cos_yaw = math.cos(yaw)
     sin_yaw = math.sin(yaw)
@@ -734,7 +738,7 @@ def _paint(  # noqa: PLR0915, PLR0912, C901 - one fused kernel
                 white = inside and (int(math.floor(a / square)) + int(math.floor(c / square))) % 2 == 0
                 value = 0.92 if (white and lit_board) else (0.9 if not inside else 0.04)
                 for ch in range(channels):
-                    out[v, u, ch] = value
+                    out[u, v, ch] = value
 
 
 @numba.njit(cache=True, inline="always")

@@ -54,7 +54,7 @@ class RgbCameraParams:
         target_mean_dn: auto gain aims at this mean 8-bit brightness.
         auto_gain_rate: fraction of the gain error (in dB) corrected per frame.
         gamma: the output LUT's exponent (1/2.2 is sRGB-like).
-        psf_sigma_px: lens blur, pixels.
+        psf_sigma_px: lens blur on the canvas, pixels (0: only the warp's bilinear resampling).
     """
 
     electrons_per_white: float = 6000.0
@@ -69,7 +69,7 @@ class RgbCameraParams:
     target_mean_dn: float = 105.0
     auto_gain_rate: float = 0.3
     gamma: float = 1.0 / 2.2
-    psf_sigma_px: float = 0.6
+    psf_sigma_px: float = 0.0
 
     def __post_init__(self) -> None:
         """Refuse values the model cannot run with, naming the field."""
@@ -84,6 +84,9 @@ class RgbCameraParams:
         if not 0.0 < self.auto_gain_rate <= 1.0:
             msg = f"RGB camera auto_gain_rate must be in (0, 1], got {self.auto_gain_rate}"
             raise SimError(msg)
+
+
+_SWAP_XY = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -155,14 +158,20 @@ class RgbCamera:
         self.gain_db: float | None = None
 
     def expose(self, canvas_radiance: Float32Array) -> UInt8Array:
-        """Turn a rendered canvas (linear RGB radiance) into one published frame (H, W, 3) rgb8."""
+        """Turn a rendered canvas into one published frame (H, W, 3) rgb8.
+
+        Args:
+            canvas_radiance: (canvas width, canvas height, 3) float32 linear RGB, column-major
+                as the renderer paints it.
+        """
         params = self.params
         blurred = canvas_radiance
         if params.psf_sigma_px > 0:
             blurred = cv2.GaussianBlur(canvas_radiance, (0, 0), sigmaX=params.psf_sigma_px)
+        # the canvas is stored transposed: swap x and y on the source side of the warp
         image = cv2.warpPerspective(
             blurred,
-            self._warp,
+            self._warp @ _SWAP_XY,
             (self.width, self.height),
             flags=cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_REPLICATE,

@@ -232,7 +232,7 @@ class World:
         self.config = config
         self.episode = episode
         self.external_driver = external_driver
-        seeds = np.random.SeedSequence(episode.seed_sequence_entropy()).spawn(8)
+        seeds = np.random.SeedSequence(episode.seed_sequence_entropy()).spawn(9)
         rngs = [np.random.default_rng(s) for s in seeds]
         (
             self._rng_person,
@@ -243,6 +243,7 @@ class World:
             rng_rgb,
             self._rng_stamp,
             rng_faults,
+            self.rng_transport,
         ) = rngs
         self.map: MapSpec = get_map(episode.map)
         self.scene: SceneArrays = self.map.scene_arrays(person_textures())
@@ -284,9 +285,9 @@ class World:
             config.rgb_width, config.rgb_height, self.rig.canvas_to_rgb, config.rgb, illumination, rng_rgb
         )
         self._event_scratch = RenderScratch(config.event_width)
-        self._event_image = np.zeros((config.event_height, config.event_width, 1), np.float32)
+        self._event_image = np.zeros((config.event_width, config.event_height, 1), np.float32)
         self._canvas_scratch = RenderScratch(self.rig.canvas.width)
-        self._canvas_image = np.zeros((self.rig.canvas.height, self.rig.canvas.width, 3), np.float32)
+        self._canvas_image = np.zeros((self.rig.canvas.width, self.rig.canvas.height, 3), np.float32)
         self._t_s = 0.0
         self._physics_t_s = 0.0
         self._period = 0
@@ -491,8 +492,7 @@ class World:
         render(view, self.scene, prisms, spheres, boards, self._event_image, self._event_scratch)
         sigma = self.config.event_lens_blur_px
         if sigma > 0:
-            blurred = cv2.GaussianBlur(self._event_image[..., 0], (0, 0), sigmaX=sigma)
-            self._event_image[..., 0] = blurred
+            self._event_image[..., 0] = cv2.GaussianBlur(self._event_image[..., 0], (3, 3), sigmaX=sigma)
         return self._event_image
 
     def _expose(self, index: int, start_s: float) -> FrameOutput:

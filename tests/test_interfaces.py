@@ -80,6 +80,7 @@ def as_plain(value: Any) -> Any:
 
 def test_message_files_are_the_expected_set() -> None:
     assert OUR_TYPES == [
+        "enavi_msgs/msg/FollowingMetrics",
         "enavi_msgs/msg/RecorderStatus",
         "enavi_msgs/msg/SyncedObservation",
         "enavi_msgs/msg/TopicStatus",

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TopicStatus.msg"
   "msg/RecorderStatus.msg"
   "msg/SyncedObservation.msg"
+  "msg/FollowingMetrics.msg"
   DEPENDENCIES std_msgs sensor_msgs geometry_msgs
 )
 
