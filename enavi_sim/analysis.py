@@ -121,6 +121,7 @@ def read_episode(folder: Path, *, images: bool = True, events: bool = True) -> E
         wanted = [c for c in reader.connections if events or c.topic != topics["events"]]
         for connection, record_ns, raw in reader.messages(connections=wanted):
             topic = connection.topic
+            message: Any
             if topic == topics["image"] and not images:
                 message = None
             else:
@@ -134,13 +135,17 @@ def read_episode(folder: Path, *, images: bool = True, events: bool = True) -> E
             elif topic == topics["image"]:
                 if message is not None:
                     image_stamps.append(_stamp(message))
-                    frames.append(np.asarray(message.data, np.uint8).reshape(message.height, message.width, 3))
+                    frames.append(
+                        np.asarray(message.data, np.uint8).reshape(message.height, message.width, 3)
+                    )
             elif topic == topics["commands"]:
                 commands.append((float(record_ns), message.linear.x, message.angular.z))
             elif topic == topics["joy"]:
                 joys.append([float(_stamp(message)), *map(float, message.axes)])
             elif topic == topics["odom"]:
-                odometry.append((float(_stamp(message)), message.twist.twist.linear.x, message.twist.twist.angular.z))
+                odometry.append(
+                    (float(_stamp(message)), message.twist.twist.linear.x, message.twist.twist.angular.z)
+                )
     if not images:
         image_stamps = [int(t) for t in truth["frame_t_host_ns"]]
     empty_cd = decoder.feed(b"")[0][:0]
@@ -174,6 +179,7 @@ def expert_correlations(
     distance_m: FloatArray,
     visible: npt.NDArray[np.bool_],
     commands: FloatArray,
+    *,
     lag_s: float = 0.0,
 ) -> dict[str, float]:
     """Correlate the commands with where the person was, per frame.
@@ -201,7 +207,7 @@ def expert_correlations(
         if len(window):
             linear[i] = window[:, 1].mean()
             angular[i] = window[:, 2].mean()
-    shift = int(round(lag_s / max(np.median(np.diff(t)) / 1e9, 1e-6)))
+    shift = round(lag_s / max(np.median(np.diff(t)) / 1e9, 1e-6))
     if shift > 0:
         bearing_rad, distance_m, visible = bearing_rad[:-shift], distance_m[:-shift], visible[:-shift]
         linear, angular = linear[shift:], angular[shift:]
@@ -249,7 +255,7 @@ def rgb_detection(
         ``hog_recall``, ``cnr_median`` (contrast-to-noise ratio) and ``frames`` tested.
     """
     hog = cv2.HOGDescriptor()
-    hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+    hog.setSVMDetector(np.asarray(cv2.HOGDescriptor.getDefaultPeopleDetector(), np.float32))
     boxes = _rgb_boxes(bbox_event, homography_rgb_to_event)
     frames = np.flatnonzero(visible)[::every]
     hits = 0
@@ -294,14 +300,18 @@ def _contrast_to_noise(gray: npt.NDArray[np.uint8], box: tuple[float, float, flo
     ring_mean = ring_sum / (ring_box.size - inside.size)
     laplacian = cv2.Laplacian(gray.astype(np.float32), cv2.CV_32F)
     noise = 1.4826 * float(np.median(np.abs(laplacian))) / math.sqrt(20.0)  # Laplacian gain on white noise
-    return abs(float(inside.mean()) - ring_mean) / max(noise, 1e-6)
+    return float(abs(float(inside.mean()) - ring_mean) / max(noise, 1e-6))
 
 
-def event_windows(cd: npt.NDArray[np.void], window_end_us: npt.NDArray[np.int64]) -> Iterator[npt.NDArray[np.void]]:
+def event_windows(
+    cd: npt.NDArray[np.void], window_end_us: npt.NDArray[np.int64]
+) -> Iterator[npt.NDArray[np.void]]:
     """The events of (end[i-1], end[i]] for each i (the first window is as long as the second)."""
     t = cd["t"]
     ends = np.asarray(window_end_us, np.int64)
-    starts = np.concatenate([[ends[0] - (ends[1] - ends[0]) if len(ends) > 1 else ends[0] - 33_333], ends[:-1]])
+    starts = np.concatenate(
+        [[ends[0] - (ends[1] - ends[0]) if len(ends) > 1 else ends[0] - 33_333], ends[:-1]]
+    )
     lo = np.searchsorted(t, starts, side="right")
     hi = np.searchsorted(t, ends, side="right")
     for a, b in zip(lo, hi, strict=True):
@@ -313,6 +323,7 @@ def event_localisation(
     window_end_us: npt.NDArray[np.int64],
     bbox_event: FloatArray,
     visible: npt.NDArray[np.bool_],
+    *,
     width: int,
     height: int,
 ) -> dict[str, float]:
@@ -345,7 +356,7 @@ def event_localisation(
         x0, y0, x1, y1 = bbox_event[i]
         if x0 <= px <= x1 and y0 <= py <= y1:
             hits += 1
-        xa, ya, xb, yb = int(x0), int(y0), int(math.ceil(x1)) + 1, int(math.ceil(y1)) + 1
+        xa, ya, xb, yb = int(x0), int(y0), math.ceil(x1) + 1, math.ceil(y1) + 1
         inside = histogram[ya:yb, xa:xb]
         outside_count = histogram.sum() - inside.sum()
         outside_area = histogram.size - inside.size
@@ -364,14 +375,29 @@ def lesson_report(folder: Path, *, hog_every: int = 3) -> dict[str, Any]:
     truth = data.truth
     visible = truth["person_visible"]
     expert = expert_correlations(
-        truth["frame_t_host_ns"], truth["person_bearing_rad"], truth["person_distance_m"], visible, data.commands
+        truth["frame_t_host_ns"],
+        truth["person_bearing_rad"],
+        truth["person_distance_m"],
+        visible,
+        data.commands,
     )
     delay = float(data.metadata["parameters"]["world"]["expert"]["reaction_delay_s"])
     expert_lagged = expert_correlations(
-        truth["frame_t_host_ns"], truth["person_bearing_rad"], truth["person_distance_m"], visible, data.commands, delay
+        truth["frame_t_host_ns"],
+        truth["person_bearing_rad"],
+        truth["person_distance_m"],
+        visible,
+        data.commands,
+        lag_s=delay,
     )
     rgb = (
-        rgb_detection(data.images, truth["person_bbox_event_px"], visible, truth["homography_rgb_to_event"], every=hog_every)
+        rgb_detection(
+            data.images,
+            truth["person_bbox_event_px"],
+            visible,
+            truth["homography_rgb_to_event"],
+            every=hog_every,
+        )
         if data.images is not None
         else {}
     )
@@ -381,8 +407,8 @@ def lesson_report(folder: Path, *, hog_every: int = 3) -> dict[str, Any]:
         truth["exposure_t_sensor_us"],
         truth["person_bbox_event_px"],
         visible,
-        sensor["width"],
-        sensor["height"],
+        width=sensor["width"],
+        height=sensor["height"],
     )
     return {"expert": expert, "expert_at_reaction_delay": expert_lagged, "rgb": rgb, "events": events}
 
@@ -394,7 +420,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("folder", type=Path, help="an episode folder, or a folder of them")
     parser.add_argument("--hog-every", type=int, default=3, help="run the HOG detector on every n-th frame")
     args = parser.parse_args(argv)
-    folders = [args.folder] if (args.folder / METADATA_FILE).is_file() else sorted(args.folder.glob(f"*/{METADATA_FILE}"))
+    folders = (
+        [args.folder]
+        if (args.folder / METADATA_FILE).is_file()
+        else sorted(args.folder.glob(f"*/{METADATA_FILE}"))
+    )
     folders = [f.parent if f.name == METADATA_FILE else f for f in folders]
     if not folders:
         msg = f"{args.folder}: no episode folders"

@@ -67,19 +67,31 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--storage", default="mcap", help=f"bag storage: {', '.join(STORAGES)}")
     parser.add_argument("--overwrite", action="store_true", help="replace episodes that exist in --out")
     parser.add_argument("--map", nargs="+", dest="maps", metavar="MAP", help=f"maps: {', '.join(MAP_NAMES)}")
-    parser.add_argument("--path", nargs="+", dest="paths", metavar="PATH", help=f"person paths: {', '.join(PATH_NAMES)}")
-    parser.add_argument("--subject", nargs="+", dest="subjects", metavar="S", help=f"subjects: {', '.join(SUBJECTS)}")
-    parser.add_argument("--light", nargs="+", dest="lights", metavar="LIGHT", help=f"lighting: {', '.join(LIGHTINGS)}")
+    parser.add_argument(
+        "--path", nargs="+", dest="paths", metavar="PATH", help=f"person paths: {', '.join(PATH_NAMES)}"
+    )
+    parser.add_argument(
+        "--subject", nargs="+", dest="subjects", metavar="S", help=f"subjects: {', '.join(SUBJECTS)}"
+    )
+    parser.add_argument(
+        "--light", nargs="+", dest="lights", metavar="LIGHT", help=f"lighting: {', '.join(LIGHTINGS)}"
+    )
     parser.add_argument("--duration-s", type=float, help="seconds per episode (preset's default otherwise)")
     parser.add_argument("--episodes", type=int, help="person episodes in total (cycling through the choices)")
     parser.add_argument("--calibration", type=int, help="blinking-checkerboard calibration episodes")
-    parser.add_argument("--event-size", default=None, help="event sensor WxH (at most 1280x720; default 640x360)")
-    parser.add_argument("--rgb-size", default=None, help="RGB camera WxH (at most 1280x1024; default 400x320)")
+    parser.add_argument(
+        "--event-size", default=None, help="event sensor WxH (at most 1280x720; default 640x360)"
+    )
+    parser.add_argument(
+        "--rgb-size", default=None, help="RGB camera WxH (at most 1280x1024; default 400x320)"
+    )
     parser.add_argument("--drop-frames", type=int, default=None, help="RGB frames to drop per episode")
     parser.add_argument("--drop-packets", type=float, default=None, help="fraction of EventPackets to drop")
     parser.add_argument("--no-trigger-line", action="store_true", help="event camera without trigger input")
     parser.add_argument("--threads", type=int, default=1, help="CPU threads for rendering and image work")
-    parser.add_argument("--progress", action="store_true", help="progress bar even when stderr is not a terminal")
+    parser.add_argument(
+        "--progress", action="store_true", help="progress bar even when stderr is not a terminal"
+    )
     return parser
 
 
@@ -148,7 +160,14 @@ def main(argv: list[str] | None = None) -> int:
                 progress.n = round(base + t_s, 2)
                 progress.refresh()
 
-            result = write_episode(config, spec, out / spec.name, storage=args.storage, overwrite=args.overwrite, on_period=advance)
+            result = write_episode(
+                config,
+                spec,
+                out / spec.name,
+                storage=args.storage,
+                overwrite=args.overwrite,
+                on_period=advance,
+            )
             done_s += spec.duration_s
             results.append(result)
     finally:
@@ -183,7 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     cpu = sum(r.cpu_s for r in results)
     print(
         f"enavi-sim: {len(results)} episodes, {simulated:.1f} s simulated in {wall_s:.1f} s "
-        f"({simulated / wall_s:.2f} sim-s per wall-s, {cpu / max(simulated, 1e-9):.2f} CPU-s per sim-s) -> {out}",
+        f"({simulated / wall_s:.2f} sim-s per wall-s, "
+        f"{cpu / max(simulated, 1e-9):.2f} CPU-s per sim-s) -> {out}",
         file=sys.stderr,
     )
     return 0
@@ -192,4 +212,10 @@ def main(argv: list[str] | None = None) -> int:
 def _progress(total_s: float, forced: bool) -> Any:
     from tqdm import tqdm  # noqa: PLC0415 - only commands need it
 
-    return tqdm(total=round(total_s, 2), unit="sim-s", disable=None if not forced else False, file=sys.stderr, leave=False)
+    return tqdm(
+        total=round(total_s, 2),
+        unit="sim-s",
+        disable=None if not forced else False,
+        file=sys.stderr,
+        leave=False,
+    )

@@ -56,7 +56,7 @@ class EpisodeClocks:
         trigger_drift = rng.uniform(-params.trigger_drift_ppm_max, params.trigger_drift_ppm_max)
         period = (1.0 / rate_hz) * (1.0 + trigger_drift * 1e-6)
         return cls(
-            host_start_ns=params.host_epoch_ns + int(round(episode_index * params.episode_spacing_s * 1e9)),
+            host_start_ns=params.host_epoch_ns + round(episode_index * params.episode_spacing_s * 1e9),
             sensor_start_us=int(rng.uniform(1.0, params.sensor_start_max_s) * 1e6),
             sensor_drift_ppm=float(rng.uniform(-params.sensor_drift_ppm_max, params.sensor_drift_ppm_max)),
             trigger_period_s=period,
@@ -67,7 +67,7 @@ class EpisodeClocks:
 
     def host_ns(self, t_s: float) -> int:
         """Host time (ns) of simulation time ``t_s``."""
-        return self.host_start_ns + int(round(t_s * 1e9))
+        return self.host_start_ns + round(t_s * 1e9)
 
     def sensor_us(self, t_s: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
         """Event sensor times (µs, unrolled) of simulation times."""

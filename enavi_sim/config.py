@@ -280,10 +280,10 @@ class WorldConfig:
     low_light_illumination: float = 1.0 / 300.0
     trigger_rate_hz: float = 30.0
     trigger_duty: float = 0.5
-    subframe_motion_px: float = 2.5
+    subframe_motion_px: float = 3.0
     min_subframes: int = 4
     max_subframes: int = 16
-    physics_dt_s: float = 0.002
+    physics_dt_s: float = 0.005
     event_lens_blur_px: float = 0.6
     event: EventCameraParams = dataclasses.field(default_factory=EventCameraParams)
     rgb: RgbCameraParams = dataclasses.field(default_factory=RgbCameraParams)
@@ -298,7 +298,8 @@ class WorldConfig:
         ):
             msg = (
                 f"event sensor {self.event_width}x{self.event_height} is impossible: "
-                f"width {MIN_EVENT_SIZE[0]}..{MAX_EVENT_SIZE[0]}, height {MIN_EVENT_SIZE[1]}..{MAX_EVENT_SIZE[1]}"
+                f"width {MIN_EVENT_SIZE[0]}..{MAX_EVENT_SIZE[0]}, "
+                f"height {MIN_EVENT_SIZE[1]}..{MAX_EVENT_SIZE[1]}"
             )
             raise SimError(msg)
         if not (MIN_RGB_SIZE[0] <= self.rgb_width <= MAX_RGB_SIZE[0]) or not (
@@ -319,7 +320,10 @@ class WorldConfig:
         _check_range("world", "physics_dt_s", self.physics_dt_s, 1e-4, 0.01)
         _check_range("world", "event_lens_blur_px", self.event_lens_blur_px, 0.0, 5.0)
         if not 1 <= self.min_subframes <= self.max_subframes <= 256:
-            msg = f"world subframes must satisfy 1 <= min ({self.min_subframes}) <= max ({self.max_subframes}) <= 256"
+            msg = (
+                f"world subframes must satisfy 1 <= min ({self.min_subframes}) "
+                f"<= max ({self.max_subframes}) <= 256"
+            )
             raise SimError(msg)
 
     def illumination(self, lighting: str) -> float:
@@ -328,7 +332,8 @@ class WorldConfig:
 
     def as_dict(self) -> dict[str, Any]:
         """Plain nested values (for YAML)."""
-        return _plain(dataclasses.asdict(self))
+        plain: dict[str, Any] = _plain(dataclasses.asdict(self))
+        return plain
 
 
 def _plain(value: Any) -> Any:
@@ -416,7 +421,7 @@ class EpisodeSpec:
 
 
 def episode_name(
-    map_name: str, path: str, subject: str, lighting: str, index: int, calibration: bool = False
+    map_name: str, path: str, subject: str, lighting: str, index: int, *, calibration: bool = False
 ) -> str:
     """The folder name of an episode (``office_a-P1-S1-normal-000``, ``lab_b-calibration-normal-003``)."""
     if calibration:
@@ -441,7 +446,7 @@ _RECIPES: dict[str, _PresetRecipe] = {
     "smoke": _PresetRecipe(
         maps=("office_a",),
         paths=("P1",),
-        subjects=("S1", "S2"),
+        subjects=("S1",),
         lightings=("normal", "low"),
         duration_s=3.0,
         repeats=1,

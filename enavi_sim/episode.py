@@ -104,7 +104,9 @@ class _OrderedBag:
         store = typestore()
         self._writer = writer
         self._connections = {
-            key: writer.add_connection(topic.name, topic.msgtype, typestore=store, offered_qos_profiles=[topic.qos])
+            key: writer.add_connection(
+                topic.name, topic.msgtype, typestore=store, offered_qos_profiles=[topic.qos]
+            )
             for key, topic in messages.TOPICS.items()
         }
         self._heap: list[tuple[int, int, str, bytes]] = []
@@ -165,7 +167,9 @@ def write_episode(
     wall0, cpu0 = time.perf_counter(), time.process_time()
     with atomic_output(folder, overwrite=overwrite) as temporary:
         world = World(config, spec)
-        stream = EventStream(world.clocks, world.rng_transport, dropped_packet_fraction=spec.faults.dropped_packet_fraction)
+        stream = EventStream(
+            world.clocks, world.rng_transport, dropped_packet_fraction=spec.faults.dropped_packet_fraction
+        )
         rng = world.rng_transport
         clocks = world.clocks
         delay_s = config.clock.record_delay_s
@@ -187,7 +191,11 @@ def write_episode(
                         dropped_packet_seqs.append(packet.seq)
                         continue
                     data = messages.event_packet(
-                        clocks.host_ns(packet.stamp_s), packet.seq, config.event_width, config.event_height, packet.data
+                        clocks.host_ns(packet.stamp_s),
+                        packet.seq,
+                        config.event_width,
+                        config.event_height,
+                        packet.data,
                     )
                     bag.add(record_ns(packet.publish_s), "events", data)
                 if period.frame is not None:
@@ -196,7 +204,11 @@ def write_episode(
                     if not frame.dropped:
                         stamp_ns = clocks.host_ns(frame.stamp_s)
                         bag.add(record_ns(frame.stamp_s), "image", messages.image(stamp_ns, frame.image))
-                        bag.add(record_ns(frame.stamp_s), "camera_info", messages.camera_info(stamp_ns, world.rig.rgb))
+                        bag.add(
+                            record_ns(frame.stamp_s),
+                            "camera_info",
+                            messages.camera_info(stamp_ns, world.rig.rgb),
+                        )
                         frame.image = np.empty((0, 0, 3), np.uint8)  # keep the truth, not the pixels
                     frames.append(frame)
                 for stamp_s, sample in period.odometry:
@@ -204,7 +216,11 @@ def write_episode(
                 for stamp_s, command in period.joy:
                     bag.add(record_ns(stamp_s), "joy", messages.joy(clocks.host_ns(stamp_s), command))
                     if any(command.buttons):  # teleop publishes only while the deadman is held
-                        bag.add(record_ns(stamp_s + 0.0005), "commands", messages.twist(command.v_mps, command.omega_rps))
+                        bag.add(
+                            record_ns(stamp_s + 0.0005),
+                            "commands",
+                            messages.twist(command.v_mps, command.omega_rps),
+                        )
                 bag.flush(clocks.host_ns(period.start_s) - _FLUSH_MARGIN_NS)
                 if on_period is not None:
                     on_period(world.time_s)
@@ -214,9 +230,20 @@ def write_episode(
         published = [f for f in frames if not f.dropped]
         _write_ground_truth(temporary / GROUND_TRUTH_FILE, world, published, frames, rising_edges_us)
         metadata = _metadata(
-            config, spec, world, counts, published, frames, dropped_packet_seqs, stream, events, storage
+            config=config,
+            spec=spec,
+            world=world,
+            counts=counts,
+            published=published,
+            frames=frames,
+            dropped_packet_seqs=dropped_packet_seqs,
+            stream=stream,
+            events=events,
+            storage=storage,
         )
-        (temporary / METADATA_FILE).write_text(yaml.safe_dump(metadata, sort_keys=False, width=110), encoding="utf-8")
+        (temporary / METADATA_FILE).write_text(
+            yaml.safe_dump(metadata, sort_keys=False, width=110), encoding="utf-8"
+        )
         size = storage_file.stat().st_size
     return EpisodeResult(
         name=spec.name,
@@ -246,7 +273,11 @@ def _rename_storage(bag_folder: Path, name: str, storage: str) -> Path:
 
 
 def _write_ground_truth(
-    path: Path, world: World, published: list[FrameOutput], frames: list[FrameOutput], rising_edges_us: list[int]
+    path: Path,
+    world: World,
+    published: list[FrameOutput],
+    frames: list[FrameOutput],
+    rising_edges_us: list[int],
 ) -> None:
     clocks = world.clocks
     truths = [f.truth for f in published]
@@ -274,6 +305,7 @@ def _write_ground_truth(
 
 
 def _metadata(
+    *,
     config: WorldConfig,
     spec: EpisodeSpec,
     world: World,

@@ -1,9 +1,12 @@
+# Flat numba kernels take their arrays positionally.
+# ruff: noqa: PLR0917
 """The event sensor, modelled as v2e does (Hu, Liu and Delbruck, 2021), per pixel and seeded.
 
 Input: radiance images (column-major, ``(width, height, 1)`` as :mod:`enavi_sim.render` paints
-them; every per-pixel state array here has that layout too) rendered at sub-frame times (a few per 33 ms frame, more when the image
-moves fast), fed one by one (:meth:`EventSensor.feed`); :meth:`EventSensor.take` returns the
-events gathered since the last call. Per pixel and per sub-frame interval ``dt``:
+them; every per-pixel state array here has that layout too) rendered at sub-frame times (a few
+per 33 ms frame, more when the image moves fast), fed one by one (:meth:`EventSensor.feed`);
+:meth:`EventSensor.take` returns the events gathered since the last call. Per pixel and per
+sub-frame interval ``dt``:
 
 1. Photocurrent ``I = radiance * illumination * PHOTOCURRENT_UNITS_PER_WHITE``; the log response
    is v2e's lin-log: ``log(I)`` above ``lin_log_threshold``, linear (and continuous) below it, so
@@ -104,7 +107,7 @@ class EventCameraParams:
                 msg = f"event camera {name} must not be negative, got {value}"
                 raise SimError(msg)
         if self.lin_log_threshold <= 1.0:
-            msg = f"event camera lin_log_threshold must exceed 1 (continuity of lin-log), got {self.lin_log_threshold}"
+            msg = f"event camera lin_log_threshold must exceed 1 (continuity), got {self.lin_log_threshold}"
             raise SimError(msg)
         if self.shot_noise_half_dn <= 0:
             msg = f"event camera shot_noise_half_dn must be positive, got {self.shot_noise_half_dn}"
@@ -155,16 +158,16 @@ _GAIN_TABLE = -np.expm1(-np.arange(_EXP_STEPS + 1) / _EXP_STEPS_PER_UNIT).astype
 
 @numba.njit(cache=True, inline="always")
 def _fast_log(bits: np.int32, table: FloatArray) -> float:
-    """ln of a positive float32 given its bit pattern: exponent plus an interpolated table."""
+    """Ln of a positive float32 given its bit pattern: exponent plus an interpolated table."""
     exponent = ((bits >> 23) & 0xFF) - 127
     index = (bits >> 13) & 0x3FF
     fraction = (bits & 0x1FFF) * (1.0 / 8192.0)
     low = table[index]
-    return exponent * 0.6931471805599453 + low + (table[index + 1] - low) * fraction
+    return float(exponent * 0.6931471805599453 + low + (table[index + 1] - low) * fraction)
 
 
 @numba.njit(cache=True, fastmath=True)
-def _update(  # noqa: PLR0913 - one fused kernel
+def _update(  # noqa: PLR0915 - one fused kernel
     radiance: Float32Array,
     log_table: FloatArray,
     exp_table: FloatArray,
@@ -207,10 +210,10 @@ def _update(  # noqa: PLR0913 - one fused kernel
     for xx in range(width):
         for yy in range(height):
             value = radiance[xx, yy, 0]
-            photocurrent = value * scale
-            target = (
-                math.log(photocurrent) if photocurrent > lin_log_threshold else photocurrent * linear_slope
-            )
+            if value > value_threshold:
+                target = _fast_log(bits[xx * height + yy], log_table) + log_scale
+            else:
+                target = value * scale * linear_slope
             # exact first-order update: gain = 1 - exp(-dt / tau), from a table
             x = gain_per_dn * (value * dn_scale + 20.0) * _EXP_STEPS_PER_UNIT
             if x >= _EXP_STEPS:
@@ -353,7 +356,8 @@ class EventSensor:
 
     def _check(self, radiance: Float32Array) -> None:
         if radiance.shape != (self.width, self.height, 1) or radiance.dtype != np.float32:
-            msg = f"radiance must be float32 ({self.width}, {self.height}, 1), got {radiance.dtype} {radiance.shape}"
+            wanted = (self.width, self.height, 1)
+            msg = f"radiance must be float32 {wanted}, got {radiance.dtype} {radiance.shape}"
             raise ValueError(msg)
 
     def feed(self, t_s: float, radiance: Float32Array) -> None:
@@ -397,6 +401,7 @@ class EventSensor:
         )
         self._dropped += lost
         self._t_s = t_s
+        assert self._last_radiance is not None  # set by reset()
         np.copyto(self._last_radiance, radiance)
 
     def take(self) -> EventBatch:
@@ -410,7 +415,9 @@ class EventSensor:
             msg = "EventSensor.reset() must be called with the first image"
             raise RuntimeError(msg)
         n = self._count
-        t_noise, x_noise, y_noise, p_noise = self._shot_noise(self._taken_until_s, self._t_s, self._last_radiance)
+        t_noise, x_noise, y_noise, p_noise = self._shot_noise(
+            self._taken_until_s, self._t_s, self._last_radiance
+        )
         t = np.concatenate([self._buffers[0][:n], t_noise])
         x = np.concatenate([self._buffers[1][:n], x_noise])
         y = np.concatenate([self._buffers[2][:n], y_noise])
@@ -432,8 +439,10 @@ class EventSensor:
         while capacity < needed:
             capacity *= 2
         new = self._allocate(capacity)
-        for old, fresh in zip(self._buffers, new, strict=True):
-            fresh[:keep] = old[:keep]
+        new[0][:keep] = self._buffers[0][:keep]
+        new[1][:keep] = self._buffers[1][:keep]
+        new[2][:keep] = self._buffers[2][:keep]
+        new[3][:keep] = self._buffers[3][:keep]
         self._buffers = new
         self._capacity = capacity
 

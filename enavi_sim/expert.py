@@ -6,9 +6,10 @@ What the operator does, at the joystick's rate:
   slowly varying error; only while the person is in the camera's view (the operator drives from
   the first-person feed);
 - decide: forward stick proportional to the distance error beyond ``target_distance_m`` plus a
-  share of how fast the gap is opening (never backwards by more than a nudge), turn stick proportional to the bearing; when the person is out
-  of view, no forward stick and a slow turn towards where they were last seen; a short look at
-  obstacles right ahead slows down and steers away;
+  share of how fast the gap is opening (never backwards by more than a nudge), turn stick
+  proportional to the bearing; when the person is out of view, no forward stick and a slow turn
+  towards where they were last seen; a short look at obstacles right ahead slows down and steers
+  away;
 - act: the hand moves the stick with a first-order lag and a tremor (jitter); the joystick driver
   applies its dead zone (``|a| < deadzone`` reads 0, the rest is rescaled to reach 1);
 - publish: ``sensor_msgs/Joy`` (axes, deadman button held) and the teleop's Twist computed from
@@ -167,14 +168,11 @@ class Teleoperator:
         self, pose: tuple[float, float, float], v: float, omega: float
     ) -> tuple[float, float]:
         x, y, yaw = pose
-        probes = []
-        for lateral in (0.22, -0.22):
-            probes.append(
-                (
-                    x + 0.45 * math.cos(yaw) - lateral * math.sin(yaw),
-                    y + 0.45 * math.sin(yaw) + lateral * math.cos(yaw),
-                )
-            )
+        ahead_x, ahead_y = x + 0.45 * math.cos(yaw), y + 0.45 * math.sin(yaw)
+        probes = [
+            (ahead_x - lateral * math.sin(yaw), ahead_y + lateral * math.cos(yaw))
+            for lateral in (0.22, -0.22)
+        ]
         left, right = self._map.clearance(np.asarray(probes))
         nearest = min(left, right)
         if nearest < 0.35 and v > 0:

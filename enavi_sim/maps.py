@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -215,7 +216,7 @@ class MapSpec:
 def _with_corner_guards(points: FloatArray, corner_m: float) -> FloatArray:
     """Add a point ``corner_m`` after the start and before the end of every segment."""
     rows = [points[0]]
-    for a, b in zip(points[:-1], points[1:], strict=True):
+    for a, b in itertools.pairwise(points):
         length = float(np.linalg.norm(b - a))
         guard = min(corner_m, length / 3.0) / max(length, 1e-9)
         rows.extend([a + guard * (b - a), b - guard * (b - a), b])
@@ -226,7 +227,8 @@ def _box_corners(box: Box) -> FloatArray:
     c, s = math.cos(box.yaw_rad), math.sin(box.yaw_rad)
     half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], np.float64) * (box.length_m / 2, box.width_m / 2)
     rotation = np.array([[c, -s], [s, c]])
-    return half @ rotation.T + (box.x, box.y)
+    corners: FloatArray = half @ rotation.T + (box.x, box.y)
+    return corners
 
 
 def _segment_distance(points: FloatArray, segments: FloatArray) -> FloatArray:
@@ -236,7 +238,8 @@ def _segment_distance(points: FloatArray, segments: FloatArray) -> FloatArray:
     length2 = np.maximum((e * e).sum(-1), 1e-12)
     s = np.clip((w * e).sum(-1) / length2, 0.0, 1.0)
     nearest = a + s[..., None] * e
-    return np.sqrt(((points[:, None, :] - nearest) ** 2).sum(-1)).min(axis=1)
+    distance: FloatArray = np.sqrt(((points[:, None, :] - nearest) ** 2).sum(-1)).min(axis=1)
+    return distance
 
 
 @functools.cache

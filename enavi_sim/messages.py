@@ -74,7 +74,9 @@ class Topic:
 TOPICS: dict[str, Topic] = {
     t.key: t
     for t in (
-        Topic("events", "/event_camera/events", "event_camera_msgs/msg/EventPacket", _qos(1000, reliable=False)),
+        Topic(
+            "events", "/event_camera/events", "event_camera_msgs/msg/EventPacket", _qos(1000, reliable=False)
+        ),
         Topic("image", "/image_raw", "sensor_msgs/msg/Image", _qos(5, reliable=False)),
         Topic("camera_info", "/camera_info", "sensor_msgs/msg/CameraInfo", _qos(5, reliable=False)),
         Topic("odom", "/odom", "nav_msgs/msg/Odometry", _qos(10, reliable=True)),
@@ -91,7 +93,9 @@ def _store() -> Any:
 
 def _header(stamp_ns: int, frame_id: str) -> Any:
     types = _store().types
-    stamp = types["builtin_interfaces/msg/Time"](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    stamp = types["builtin_interfaces/msg/Time"](
+        sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
+    )
     return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
 
 
@@ -147,7 +151,9 @@ def camera_info(stamp_ns: int, intrinsics: Intrinsics) -> bytes:
         p=projection.reshape(-1),
         binning_x=0,
         binning_y=0,
-        roi=types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+        roi=types["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
     )
     return _serialise(message, "sensor_msgs/msg/CameraInfo")
 
@@ -171,7 +177,9 @@ def odometry(stamp_ns: int, sample: OdometrySample) -> bytes:
         child_frame_id="base_footprint",
         pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=pose_covariance),
         twist=types["geometry_msgs/msg/TwistWithCovariance"](
-            twist=types["geometry_msgs/msg/Twist"](linear=_vector3(x=sample.v_mps), angular=_vector3(z=sample.omega_rps)),
+            twist=types["geometry_msgs/msg/Twist"](
+                linear=_vector3(x=sample.v_mps), angular=_vector3(z=sample.omega_rps)
+            ),
             covariance=twist_covariance,
         ),
     )
@@ -190,7 +198,9 @@ def joy(stamp_ns: int, command: JoyCommand) -> bytes:
 
 def twist(v_mps: float, omega_rps: float) -> bytes:
     """A ``geometry_msgs/Twist`` command, serialised."""
-    message = _store().types["geometry_msgs/msg/Twist"](linear=_vector3(x=v_mps), angular=_vector3(z=omega_rps))
+    message = _store().types["geometry_msgs/msg/Twist"](
+        linear=_vector3(x=v_mps), angular=_vector3(z=omega_rps)
+    )
     return _serialise(message, "geometry_msgs/msg/Twist")
 
 
@@ -202,7 +212,13 @@ def clock(t_ns: int) -> bytes:
 
 
 def following_metrics(
-    stamp_ns: int, map_name: str, episode: str, summary: dict[str, float | int], loss_after_s: float, finished: bool
+    stamp_ns: int,
+    map_name: str,
+    episode: str,
+    summary: dict[str, float | int],
+    *,
+    loss_after_s: float,
+    finished: bool,
 ) -> bytes:
     """An ``enavi_msgs/FollowingMetrics``, serialised (``summary``: FollowingMetrics.summary())."""
     message = _store().types["enavi_msgs/msg/FollowingMetrics"](

@@ -133,7 +133,9 @@ def body_primitives(
 
     rows: list[tuple[float, ...]] = []
 
-    def cylinder(xy: tuple[float, float], radius: float, z0: float, z1: float, side: int, cap: int) -> None:
+    def cylinder(
+        xy: tuple[float, float], radius: float, z0: float, z1: float, *, side: int, cap: int
+    ) -> None:
         rows.append(
             (PRISM_CYLINDER, xy[0], xy[1], radius, radius, 1.0, 0.0, z0, z1, side, cap, state.heading_rad)
         )
@@ -143,13 +145,13 @@ def body_primitives(
         fore = 0.5 * subject.step_length_m * amp * math.sin(leg_phase)
         lift = 0.09 * amp * max(0.0, math.cos(leg_phase))
         foot_xy = place(fore, side_sign * 0.095)
-        cylinder(foot_xy, 0.072, lift, hip_z, bottom, bottom)
-        cylinder(place(fore + 0.03, side_sign * 0.095), 0.062, lift, lift + 0.085, shoes, shoes)
+        cylinder(foot_xy, 0.072, lift, hip_z, side=bottom, cap=bottom)
+        cylinder(place(fore + 0.03, side_sign * 0.095), 0.062, lift, lift + 0.085, side=shoes, cap=shoes)
         hand_fore = -subject.arm_swing_m * amp * math.sin(leg_phase)
         hand_xy = place(0.5 * hand_fore, side_sign * (subject.torso_radius_m + 0.055))
-        cylinder(hand_xy, 0.045, 0.44 * h + bob, shoulder_z - 0.03, top, skin)
-    cylinder(place(0.0, 0.0), subject.torso_radius_m, hip_z - 0.02, shoulder_z, top, top)
-    cylinder(place(0.0, 0.0), 0.055, shoulder_z, 0.875 * h + bob, skin, skin)
+        cylinder(hand_xy, 0.045, 0.44 * h + bob, shoulder_z - 0.03, side=top, cap=skin)
+    cylinder(place(0.0, 0.0), subject.torso_radius_m, hip_z - 0.02, shoulder_z, side=top, cap=top)
+    cylinder(place(0.0, 0.0), 0.055, shoulder_z, 0.875 * h + bob, side=skin, cap=skin)
     prisms = np.asarray(rows, dtype=np.float64).reshape(-1, PRISM_FIELDS)
     head_xy = place(0.0, 0.0)
     spheres = np.array([[head_xy[0], head_xy[1], 0.93 * h + bob, 0.105, hair, state.heading_rad]], np.float64)

@@ -1,3 +1,5 @@
+# Flat numba kernels take their arrays positionally.
+# ruff: noqa: PLR0917
 """Numba ray caster for the eNavi world: radiance images for the event sensor and the RGB camera.
 
 The world is 2.5-D: a flat floor and ceiling, full-height walls (line segments), and upright
@@ -224,7 +226,7 @@ def render(
 
 
 @numba.njit(cache=True, parallel=True, fastmath=True)
-def _columns(  # noqa: PLR0915 - one fused kernel
+def _columns(  # noqa: PLR0915, PLR0912 - one fused kernel
     px: float,
     py: float,
     yaw: float,
@@ -417,7 +419,7 @@ def _sample(
     b = texels[base + (v0 * size + u1) * 4 + channel]
     c = texels[base + (v1 * size + u0) * 4 + channel]
     d = texels[base + (v1 * size + u1) * 4 + channel]
-    return (a * (1.0 - fu) + b * fu) * (1.0 - fv) + (c * (1.0 - fu) + d * fu) * fv
+    return float((a * (1.0 - fu) + b * fu) * (1.0 - fv) + (c * (1.0 - fu) + d * fu) * fv)
 
 
 _COORD_BIAS = float(1 << 22)
@@ -425,7 +427,9 @@ _COORD_BIAS = float(1 << 22)
 
 
 @numba.njit(cache=True, inline="always")
-def _sample_luma(luma: Float32Array, offsets: npt.NDArray[np.int64], tex: int, level: int, u_texels: float, v_texels: float) -> float:
+def _sample_luma(
+    luma: Float32Array, offsets: npt.NDArray[np.int64], tex: int, level: int, u_texels: float, v_texels: float
+) -> float:
     size = TEXTURE_SIZE >> level
     mask = size - 1
     scale = 1.0 / (1 << level)
@@ -445,7 +449,7 @@ def _sample_luma(luma: Float32Array, offsets: npt.NDArray[np.int64], tex: int, l
     c = luma[row1 + u0]
     d = luma[row1 + u1]
     top = a + (b - a) * fu
-    return top + ((c + (d - c) * fu) - top) * fv
+    return float(top + ((c + (d - c) * fu) - top) * fv)
 
 
 @numba.njit(cache=True, inline="always")
@@ -471,7 +475,7 @@ def _put(
 
 
 @numba.njit(cache=True, parallel=True, fastmath=True)
-def _paint(  # noqa: PLR0915, PLR0912, C901 - one fused kernel
+def _paint(  # noqa: PLR0915, PLR0912 - one fused kernel
     px: float,
     py: float,
     yaw: float,
@@ -619,8 +623,8 @@ def _paint(  # noqa: PLR0915, PLR0912, C901 - one fused kernel
             level = _level(t_in * pixel_m * side_tpm)
             v_top = cy - fy * (z1 - pz) / t_in
             v_bottom = cy - fy * (z0 - pz) / t_in
-            first = max(int(math.ceil(v_top)), 0)
-            last = min(int(math.floor(v_bottom)), height - 1)
+            first = max(math.ceil(v_top), 0)
+            last = min(math.floor(v_bottom), height - 1)
             for v in range(first, last + 1):
                 z = pz + t_in * (cy - v) * inv_fy
                 _put(out, v, u, texels, luma, offsets, side_tex, level, tu, (z1 - z) * side_tpm, shade)
@@ -629,15 +633,15 @@ def _paint(  # noqa: PLR0915, PLR0912, C901 - one fused kernel
             if z1 < pz:
                 # top cap seen from above: between the far and the near top edges
                 v_far = cy - fy * (z1 - pz) / t_out
-                first = max(int(math.ceil(v_far)), 0)
-                last = min(int(math.ceil(v_top)) - 1, height - 1)
+                first = max(math.ceil(v_far), 0)
+                last = min(math.ceil(v_top) - 1, height - 1)
                 cap_shade = floor_shade
                 cap_z = z1
             elif z0 > pz:
                 # bottom cap seen from below
                 v_far = cy - fy * (z0 - pz) / t_out
-                first = max(int(math.floor(v_bottom)) + 1, 0)
-                last = min(int(math.floor(v_far)), height - 1)
+                first = max(math.floor(v_bottom) + 1, 0)
+                last = min(math.floor(v_far), height - 1)
                 cap_shade = ceiling_shade * 0.8
                 cap_z = z0
             else:
@@ -676,8 +680,8 @@ def _paint(  # noqa: PLR0915, PLR0912, C901 - one fused kernel
             horizontal = dx * dx + dy * dy
             along = -(dx * ox + dy * oy) / horizontal
             near_t = max(along - r, 1e-3)
-            first = max(int(math.floor(cy - fy * (spheres[s_index, 2] + r - pz) / near_t)) - 1, 0)
-            last = min(int(math.ceil(cy - fy * (spheres[s_index, 2] - r - pz) / near_t)) + 1, height - 1)
+            first = max(math.floor(cy - fy * (spheres[s_index, 2] + r - pz) / near_t) - 1, 0)
+            last = min(math.ceil(cy - fy * (spheres[s_index, 2] - r - pz) / near_t) + 1, height - 1)
             for v in range(first, last + 1):
                 m = (cy - v) * inv_fy
                 a2 = horizontal + m * m
@@ -735,7 +739,7 @@ def _paint(  # noqa: PLR0915, PLR0912, C901 - one fused kernel
                 if a < -margin or c < -margin or a > wide + margin or c > tall + margin:
                     continue
                 inside = a >= 0.0 and c >= 0.0 and a < wide and c < tall
-                white = inside and (int(math.floor(a / square)) + int(math.floor(c / square))) % 2 == 0
+                white = inside and (math.floor(a / square) + math.floor(c / square)) % 2 == 0
                 value = 0.92 if (white and lit_board) else (0.9 if not inside else 0.04)
                 for ch in range(channels):
                     out[u, v, ch] = value
@@ -767,4 +771,4 @@ def _depth_at(
         z = pz + t_in * m
         if prisms[i, 7] <= z <= prisms[i, 8]:
             t_best = t_in
-    return t_best
+    return float(t_best)

@@ -90,7 +90,7 @@ _SWAP_XY = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 @numba.njit(cache=True, fastmath=True)
-def _digitise(
+def _digitise(  # noqa: PLR0917 - a numba kernel
     image: Float32Array,
     noise: Float32Array,
     prnu: Float32Array,
@@ -135,6 +135,7 @@ class RgbCamera:
         width: int,
         height: int,
         canvas_to_rgb: FloatArray,
+        *,
         params: RgbCameraParams,
         illumination: float,
         rng: np.random.Generator,
@@ -167,16 +168,21 @@ class RgbCamera:
         params = self.params
         blurred = canvas_radiance
         if params.psf_sigma_px > 0:
-            blurred = cv2.GaussianBlur(canvas_radiance, (0, 0), sigmaX=params.psf_sigma_px)
+            blurred = np.asarray(
+                cv2.GaussianBlur(canvas_radiance, (0, 0), sigmaX=params.psf_sigma_px), np.float32
+            )
         # the canvas is stored transposed: swap x and y on the source side of the warp
-        image = cv2.warpPerspective(
-            blurred,
-            self._warp @ _SWAP_XY,
-            (self.width, self.height),
-            flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
+        image: Float32Array = np.asarray(
+            cv2.warpPerspective(
+                blurred,
+                self._warp @ _SWAP_XY,
+                (self.width, self.height),
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
+            ),
+            dtype=np.float32,
         )
-        noise = self._rng.standard_normal(image.shape, dtype=np.float32)
+        noise: Float32Array = np.asarray(self._rng.standard_normal(image.shape, dtype=np.float32))
         frame = np.empty(image.shape, np.uint8)
         settle = 1
         if self.gain_db is None:

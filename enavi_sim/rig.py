@@ -55,7 +55,8 @@ class Intrinsics:
     @property
     def matrix(self) -> FloatArray:
         """The 3x3 camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+        matrix: FloatArray = np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+        return matrix
 
 
 def rotation_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
@@ -66,7 +67,8 @@ def rotation_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatA
     roll = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
     pitch = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
     yaw = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    return roll @ pitch @ yaw
+    rotation: FloatArray = roll @ pitch @ yaw
+    return rotation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,7 +149,7 @@ def make_rig(
     margin = 2.0
     x0, y0 = plane.min(axis=0) - margin
     x1, y1 = plane.max(axis=0) + margin
-    canvas = Intrinsics(int(math.ceil(x1 - x0)) + 1, int(math.ceil(y1 - y0)) + 1, fx_r, fx_r, -x0, -y0)
+    canvas = Intrinsics(math.ceil(x1 - x0) + 1, math.ceil(y1 - y0) + 1, fx_r, fx_r, -x0, -y0)
     canvas_to_rgb = rgb.matrix @ rotation @ np.linalg.inv(canvas.matrix)
     homography = event.matrix @ rotation.T @ np.linalg.inv(rgb.matrix)
     homography /= homography[2, 2]

@@ -79,6 +79,7 @@ class Kobuki:
         self,
         params: RobotParams,
         world_map: MapSpec,
+        *,
         x_m: float,
         y_m: float,
         yaw_rad: float,

@@ -15,7 +15,8 @@ __all__ = ["set_threads"]
 
 def set_threads(threads: int) -> int:
     """Use ``threads`` threads in numba kernels and OpenCV (capped by numba's pool); return it."""
-    count = max(1, min(int(threads), int(numba.config.NUMBA_NUM_THREADS)))
+    pool = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
+    count = max(1, min(int(threads), pool))
     numba.set_num_threads(count)
     cv2.setNumThreads(count)
     return count

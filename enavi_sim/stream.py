@@ -60,7 +60,9 @@ class PacketOutput:
 
 
 @numba.njit(cache=True)
-def _word_times(words: npt.NDArray[np.uint16], state: npt.NDArray[np.int64], out: npt.NDArray[np.int64]) -> None:
+def _word_times(
+    words: npt.NDArray[np.uint16], state: npt.NDArray[np.int64], out: npt.NDArray[np.int64]
+) -> None:
     """Sensor time after each word; ``state`` = (started, high, low, loops) carries across calls."""
     started = state[0]
     high = state[1]
@@ -86,7 +88,9 @@ def _word_times(words: npt.NDArray[np.uint16], state: npt.NDArray[np.int64], out
     state[3] = loops
 
 
-def word_times_us(words: npt.NDArray[np.uint16], state: npt.NDArray[np.int64] | None = None) -> npt.NDArray[np.int64]:
+def word_times_us(
+    words: npt.NDArray[np.uint16], state: npt.NDArray[np.int64] | None = None
+) -> npt.NDArray[np.int64]:
     """The sensor time (µs, unrolled) current after each EVT 3.0 word (-1 before the first TIME_HIGH).
 
     Args:
@@ -111,7 +115,9 @@ def readout_sorted(t_us: npt.NDArray[np.int64], batch: EventBatch) -> npt.NDArra
     if len(t_us) == 0:
         return cd
     base = int(t_us.min())
-    key = ((t_us - base) << 22) | (batch.y.astype(np.int64) << 12) | (batch.p.astype(np.int64) << 11) | batch.x
+    key = (
+        ((t_us - base) << 22) | (batch.y.astype(np.int64) << 12) | (batch.p.astype(np.int64) << 11) | batch.x
+    )
     key.sort()
     cd["t"] = (key >> 22) + base
     cd["y"] = (key >> 12) & 0x3FF
@@ -129,7 +135,9 @@ class EventStream:
         dropped_packet_fraction: fraction of packets lost in transport.
     """
 
-    def __init__(self, clocks: EpisodeClocks, rng: np.random.Generator, *, dropped_packet_fraction: float = 0.0) -> None:
+    def __init__(
+        self, clocks: EpisodeClocks, rng: np.random.Generator, *, dropped_packet_fraction: float = 0.0
+    ) -> None:
         self._clocks = clocks
         self._params = clocks.params
         self._rng = rng
@@ -185,14 +193,20 @@ class EventStream:
         while start < n:
             first_time = self._times[start]
             end = min(start + limit_words, n)
-            by_time = start + int(np.searchsorted(self._times[start:end], first_time + timeout_us, side="left"))
+            by_time = start + int(
+                np.searchsorted(self._times[start:end], first_time + timeout_us, side="left")
+            )
             closed_by_time = by_time < end
             end = max(by_time, start + 1) if closed_by_time else end
             if not closed_by_time and end - start < limit_words and not final:
                 break  # an open buffer: more words may join it
             last_time = self._times[end - 1]
             ready_us = first_time + timeout_us if closed_by_time else last_time
-            arrival = self._to_sim_s(ready_us) + params.usb_latency_s + float(self._rng.exponential(params.usb_jitter_s))
+            arrival = (
+                self._to_sim_s(ready_us)
+                + params.usb_latency_s
+                + float(self._rng.exponential(params.usb_jitter_s))
+            )
             arrival = max(arrival, self._last_arrival_s)
             self._last_arrival_s = arrival
             out.extend(self._deliver(self._words[start:end].tobytes(), arrival))

@@ -124,7 +124,8 @@ def _panels(rgb: Sequence[float], seed: str, planks: int, vertical: bool) -> Flo
     plank = size // planks
     image = _colour(rgb)
     grain = _smooth_noise(rng, 1.5)
-    grain = cv2.GaussianBlur(grain, (0, 0), sigmaX=12.0, sigmaY=0.8) if vertical else grain
+    if vertical:
+        grain = np.asarray(cv2.GaussianBlur(grain, (0, 0), sigmaX=12.0, sigmaY=0.8), dtype=np.float32)
     for k in range(planks):
         tint = rng.uniform(0.82, 1.15)
         image[:, k * plank : (k + 1) * plank] *= tint

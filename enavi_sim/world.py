@@ -22,6 +22,7 @@ No ROS here: the node and the bag writer are shells around this class.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Callable
 
@@ -274,7 +275,7 @@ class World:
                 start_s_m=PERSON_START_AHEAD_M,
                 speed_factor=speed_factor,
             )
-        self.base = Kobuki(robot, self.map, x, y, yaw, self._rng_robot)
+        self.base = Kobuki(robot, self.map, x_m=x, y_m=y, yaw_rad=yaw, rng=self._rng_robot)
         self.odometry = WheelOdometry(robot)
         self.expert = Teleoperator(config.expert, self.map, self._rng_expert)
         self.metrics = FollowingMetrics(config.expert.target_distance_m)
@@ -282,7 +283,12 @@ class World:
             config.event_width, config.event_height, config.event, illumination, rng_events
         )
         self.rgb_camera = RgbCamera(
-            config.rgb_width, config.rgb_height, self.rig.canvas_to_rgb, config.rgb, illumination, rng_rgb
+            config.rgb_width,
+            config.rgb_height,
+            self.rig.canvas_to_rgb,
+            params=config.rgb,
+            illumination=illumination,
+            rng=rng_rgb,
         )
         self._event_scratch = RenderScratch(config.event_width)
         self._event_image = np.zeros((config.event_width, config.event_height, 1), np.float32)
@@ -386,7 +392,7 @@ class World:
             self.base.step(t, dt, person_xy)
             if self.walker is not None:
                 self.walker.step(dt, (self.base.state.x_m, self.base.state.y_m))
-                self.metrics.path_progress = self.walker.state.s_m / self.walker._path.length_m  # type: ignore[attr-defined]  # noqa: SLF001
+                self.metrics.path_progress = self.walker.state.s_m / self.walker._path.length_m  # type: ignore[attr-defined]
             self.metrics.collisions = self.base.collisions
             self._physics_t_s = t + dt
             self._history.append(
@@ -451,7 +457,7 @@ class World:
         history = self._history
         if t_s <= history[0].t_s:
             return history[0].robot, history[0].person
-        for a, b in zip(history[:-1], history[1:], strict=True):
+        for a, b in itertools.pairwise(history):
             if a.t_s <= t_s <= b.t_s:
                 fraction = (t_s - a.t_s) / max(b.t_s - a.t_s, 1e-12)
                 person = a.person.interpolate(b.person, fraction) if a.person and b.person else None
