@@ -68,6 +68,7 @@ class EpisodeData:
         odometry: (L, 3) header stamp ns, twist linear.x, angular.z.
         packet_seqs: EventPacket seq numbers in bag order.
         packet_stamps_ns: EventPacket header stamps in bag order.
+        packet_end_sensor_us: the sensor time reached at the end of each packet (decoder clock).
         decoder_stats: the decoder's statistics.
     """
 
@@ -83,6 +84,7 @@ class EpisodeData:
     odometry: FloatArray
     packet_seqs: npt.NDArray[np.int64]
     packet_stamps_ns: npt.NDArray[np.int64]
+    packet_end_sensor_us: npt.NDArray[np.int64]
     decoder_stats: Any
 
 
@@ -90,7 +92,7 @@ def _stamp(message: Any) -> int:
     return int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
 
 
-def read_episode(folder: Path, *, images: bool = True, events: bool = True) -> EpisodeData:
+def read_episode(folder: Path, *, images: bool = True, events: bool = True) -> EpisodeData:  # noqa: PLR0915
     """Read an episode folder: its bag (events decoded with ``Evt3Decoder``) and both sidecars.
 
     Raises:
@@ -116,6 +118,7 @@ def read_episode(folder: Path, *, images: bool = True, events: bool = True) -> E
     odometry: list[tuple[float, float, float]] = []
     seqs: list[int] = []
     packet_stamps: list[int] = []
+    packet_ends: list[int] = []
     topics = metadata["topics"]
     with Reader(folder) as reader:
         wanted = [c for c in reader.connections if events or c.topic != topics["events"]]
@@ -132,6 +135,7 @@ def read_episode(folder: Path, *, images: bool = True, events: bool = True) -> E
                 triggers.append(edges)
                 seqs.append(int(message.seq))
                 packet_stamps.append(_stamp(message))
+                packet_ends.append(int(decoder.stats.time_us or 0))
             elif topic == topics["image"]:
                 if message is not None:
                     image_stamps.append(_stamp(message))
@@ -162,6 +166,7 @@ def read_episode(folder: Path, *, images: bool = True, events: bool = True) -> E
         odometry=np.asarray(odometry, np.float64).reshape(-1, 3),
         packet_seqs=np.asarray(seqs, np.int64),
         packet_stamps_ns=np.asarray(packet_stamps, np.int64),
+        packet_end_sensor_us=np.asarray(packet_ends, np.int64),
         decoder_stats=decoder.stats,
     )
 

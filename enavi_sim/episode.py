@@ -135,7 +135,7 @@ def _software() -> str:
         return "enavi (not installed)"
 
 
-def write_episode(
+def write_episode(  # noqa: PLR0915 - the recording loop reads best in one piece
     config: WorldConfig,
     spec: EpisodeSpec,
     folder: Path,
@@ -166,6 +166,10 @@ def write_episode(
         raise SimError(msg)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     with atomic_output(folder, overwrite=overwrite) as temporary:
+        # rosbags names the storage file after the bag folder and records that name inside the
+        # bag: write it as "<name>_0" (the rosbag2 recorder's file name), then move it up
+        temporary.mkdir()
+        bag_folder = temporary / f"{folder.name}_0"
         world = World(config, spec)
         stream = EventStream(
             world.clocks, world.rng_transport, dropped_packet_fraction=spec.faults.dropped_packet_fraction
@@ -177,7 +181,7 @@ def write_episode(
         dropped_packet_seqs: list[int] = []
         events = 0
         rising_edges_us: list[int] = []
-        with Writer(temporary, version=8, storage_plugin=STORAGES[storage]) as writer:
+        with Writer(bag_folder, version=8, storage_plugin=STORAGES[storage]) as writer:
             bag = _OrderedBag(writer)
 
             def record_ns(t_s: float) -> int:
@@ -226,7 +230,10 @@ def write_episode(
                     on_period(world.time_s)
             bag.flush()
             counts = dict(bag.counts)
-        storage_file = _rename_storage(temporary, folder.name, storage)
+        for item in sorted(bag_folder.iterdir()):
+            item.rename(temporary / item.name)
+        bag_folder.rmdir()
+        storage_file = temporary / f"{folder.name}_0{_STORAGE_SUFFIX[storage]}"
         published = [f for f in frames if not f.dropped]
         _write_ground_truth(temporary / GROUND_TRUTH_FILE, world, published, frames, rising_edges_us)
         metadata = _metadata(
@@ -258,18 +265,6 @@ def write_episode(
         events=events,
         bytes=size,
     )
-
-
-def _rename_storage(bag_folder: Path, name: str, storage: str) -> Path:
-    """Give the storage file the rosbag2 recorder's name (``<name>_0.mcap``) and fix metadata.yaml."""
-    suffix = _STORAGE_SUFFIX[storage]
-    written = bag_folder / f"{bag_folder.name}{suffix}"
-    final = bag_folder / f"{name}_0{suffix}"
-    written.rename(final)
-    metadata_path = bag_folder / "metadata.yaml"
-    text = metadata_path.read_text(encoding="utf-8")
-    metadata_path.write_text(text.replace(written.name, final.name), encoding="utf-8")
-    return final
 
 
 def _write_ground_truth(

@@ -315,7 +315,7 @@ class EventSensor:
         self._taken_until_s: float | None = None
         self._count = 0
         self._dropped = 0
-        self._capacity = 2 * width * height
+        self._capacity = 8 * width * height
         self._buffers = self._allocate(self._capacity)
         self.dropped_total = 0
 
@@ -376,9 +376,9 @@ class EventSensor:
             msg = f"sub-frame times must increase: {t_s} after {self._t_s}"
             raise ValueError(msg)
         params = self.params
-        # room for one event per pixel in this sub-frame; more is a readout overflow
-        if self._capacity - self._count < self.width * self.height:
-            self._grow(self._count, self._count + self.width * self.height)
+        # room for four events per pixel in this sub-frame; more is a readout overflow
+        if self._capacity - self._count < 4 * self.width * self.height:
+            self._grow(self._count, self._count + 4 * self.width * self.height)
         self._count, lost = _update(
             radiance,
             _LOG_TABLE,

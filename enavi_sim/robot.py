@@ -28,6 +28,8 @@ __all__ = ["Kobuki", "OdometrySample", "RobotState", "WheelOdometry"]
 
 PERSON_RADIUS_M = 0.25
 """The person's footprint for collisions."""
+_CONTACT_MARGIN_M = 0.01
+"""Within this of an obstacle the bumper is still pressed (the same contact)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,16 +129,15 @@ class Kobuki:
         x = st.x_m + v * math.cos(yaw_mid) * dt_s
         y = st.y_m + v * math.sin(yaw_mid) * dt_s
         yaw = st.yaw_rad + omega * dt_s
-        blocked = self._blocked(x, y, person_xy)
-        if blocked:
-            if not self.in_contact:
-                self.collisions += 1
-            self.in_contact = True
+        if self._blocked(x, y, person_xy, margin_m=0.0):
             x, y = st.x_m, st.y_m
             v = 0.0
             self._smoothed_v = 0.0
-        else:
-            self.in_contact = False
+        # a contact lasts while the bumper touches; each new one is one collision
+        touching = self._blocked(x, y, person_xy, margin_m=_CONTACT_MARGIN_M)
+        if touching and not self.in_contact:
+            self.collisions += 1
+        self.in_contact = touching
         # wheels: left/right travel from the executed motion, with slowly varying slip
         self._slip_left += (-self._slip_left / 0.5) * dt_s + p.wheel_slip_sigma * math.sqrt(
             dt_s
@@ -150,8 +151,8 @@ class Kobuki:
         self.state = RobotState(x, y, yaw, v, omega, st.left_travel_m + left, st.right_travel_m + right)
         return self.state
 
-    def _blocked(self, x: float, y: float, person_xy: tuple[float, float] | None) -> bool:
-        radius = self.params.radius_m
+    def _blocked(self, x: float, y: float, person_xy: tuple[float, float] | None, *, margin_m: float) -> bool:
+        radius = self.params.radius_m + margin_m
         if (
             person_xy is not None
             and math.hypot(x - person_xy[0], y - person_xy[1]) < radius + PERSON_RADIUS_M

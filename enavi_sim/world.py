@@ -68,6 +68,11 @@ BOARD_BLINK_HZ = 4.0
 """The calibration board blinks (lit/dark) at this rate, 50% duty."""
 
 
+_NO_EVENTS = EventBatch(
+    t_s=np.empty(0), x=np.empty(0, np.uint16), y=np.empty(0, np.uint16), p=np.empty(0, np.uint8)
+)
+
+
 def make_rig_for(config: WorldConfig) -> CameraRig:
     """The camera rig the world's configuration describes."""
     return make_rig(
@@ -227,9 +232,18 @@ class World:
         config: the world's knobs.
         episode: what to simulate.
         external_driver: closed loop: commands come from :meth:`command`, not the expert.
+        sensors: false: physics, expert and ground truth only (no rendering, no events, frames
+            without pixels), e.g. to study the expert's behaviour over long runs quickly.
     """
 
-    def __init__(self, config: WorldConfig, episode: EpisodeSpec, *, external_driver: bool = False) -> None:
+    def __init__(
+        self,
+        config: WorldConfig,
+        episode: EpisodeSpec,
+        *,
+        external_driver: bool = False,
+        sensors: bool = True,
+    ) -> None:
         self.config = config
         self.episode = episode
         self.external_driver = external_driver
@@ -307,7 +321,9 @@ class World:
         self._pending_joy: list[tuple[float, JoyCommand]] = []
         self._pending_odom: list[tuple[float, OdometrySample]] = []
         self._external_command: tuple[float, float] | None = None
-        self.event_sensor.reset(self._render_event(0.0), 0.0)
+        self.sensors = sensors
+        if sensors:
+            self.event_sensor.reset(self._render_event(0.0), 0.0)
 
     # --- public -------------------------------------------------------------------------------
 
@@ -332,11 +348,11 @@ class World:
         end = min(next_edge, self.episode.duration_s)
         frame_index = self._period - 1
         self._advance_physics(end)
-        subframes = self._subframe_count(start, end)
+        subframes = self._subframe_count(start, end) if self.sensors else 0
         for j in range(1, subframes + 1):
             t = start + (end - start) * j / subframes
             self.event_sensor.feed(t, self._render_event(t))
-        events = self.event_sensor.take()
+        events = self.event_sensor.take() if self.sensors else _NO_EVENTS
         triggers: list[tuple[float, int]] = []
         frame = None
         if frame_index >= 0:
@@ -504,10 +520,13 @@ class World:
     def _expose(self, index: int, start_s: float) -> FrameOutput:
         mid = start_s + 0.5 * self.clocks.trigger_high_s
         robot, person = self._state_at(mid)
-        prisms, spheres, boards = self._primitives(mid, person)
-        view = self._view(robot, self.rig.canvas)
-        render(view, self.scene, prisms, spheres, boards, self._canvas_image, self._canvas_scratch)
-        image = self.rgb_camera.expose(self._canvas_image)
+        if self.sensors:
+            prisms, spheres, boards = self._primitives(mid, person)
+            view = self._view(robot, self.rig.canvas)
+            render(view, self.scene, prisms, spheres, boards, self._canvas_image, self._canvas_scratch)
+            image = self.rgb_camera.expose(self._canvas_image)
+        else:
+            image = np.zeros((0, 0, 3), np.uint8)
         clock = self.config.clock
         latency = clock.frame_transfer_s + float(self._rng_stamp.normal(0.0, clock.frame_jitter_s))
         if self._rng_stamp.random() < clock.frame_spike_probability:
