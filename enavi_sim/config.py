@@ -281,7 +281,7 @@ class WorldConfig:
     trigger_rate_hz: float = 30.0
     trigger_duty: float = 0.5
     subframe_motion_px: float = 3.0
-    min_subframes: int = 4
+    min_subframes: int = 3
     max_subframes: int = 16
     physics_dt_s: float = 0.005
     event_lens_blur_px: float = 0.6

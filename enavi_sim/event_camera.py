@@ -458,12 +458,16 @@ class EventSensor:
         params = self.params
         if params.shot_noise_dark_hz <= 0 or t1 <= t0:
             return (np.empty(0), np.empty(0, np.uint16), np.empty(0, np.uint16), np.empty(0, np.uint8))
-        rate = self.shot_noise_rate_hz(radiance).ravel().astype(np.float64)
-        cumulative = np.cumsum(rate)
-        expected = float(cumulative[-1]) * (t1 - t0)
-        count = int(self._rng.poisson(expected))
-        pixels = np.searchsorted(cumulative, self._rng.random(count) * cumulative[-1], side="right")
-        pixels = np.minimum(pixels, rate.size - 1)
+        # thinning: a homogeneous process at the image's highest rate, each candidate kept with
+        # probability rate(pixel) / highest rate (an exact inhomogeneous Poisson process)
+        flat = radiance.reshape(-1)
+        half = params.shot_noise_half_dn
+        bound_hz = params.shot_noise_dark_hz / (1.0 + float(flat.min()) * self._dn_scale / half)
+        candidates = int(self._rng.poisson(bound_hz * flat.size * (t1 - t0)))
+        pixels = self._rng.integers(0, flat.size, candidates)
+        rate_hz = params.shot_noise_dark_hz / (1.0 + flat[pixels].astype(np.float64) * self._dn_scale / half)
+        pixels = pixels[self._rng.random(candidates) * bound_hz < rate_hz]
+        count = len(pixels)
         xs, ys = np.divmod(pixels, self.height)
         times = t0 + (t1 - t0) * self._rng.random(count)
         polarity = (self._rng.random(count) < 0.5).astype(np.uint8)

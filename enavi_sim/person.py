@@ -65,8 +65,8 @@ SUBJECTS: dict[str, Subject] = {
     "S1": Subject("S1", 1.80, 0.18, 0.75, 0.72, 0.10, 0.020, 0.020, "s1_jacket", "s1_jeans", "s1_hair"),
     "S2": Subject("S2", 1.64, 0.155, 0.68, 0.62, 0.16, 0.028, 0.030, "s2_shirt", "s2_trousers", "s2_hair"),
 }
-"""The two subjects: S1 tall in dark clothes with a long stride; S2 shorter, in a light striped
-shirt, with a quicker step and more arm swing."""
+"""The two subjects: S1 tall, in a dark jacket and blue jeans, with a long stride; S2 shorter, in a
+light shirt with dark stripes and black trousers, with a quicker step and more arm swing."""
 
 
 @dataclasses.dataclass(frozen=True)

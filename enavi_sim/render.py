@@ -422,6 +422,47 @@ def _sample(
     return float((a * (1.0 - fu) + b * fu) * (1.0 - fv) + (c * (1.0 - fu) + d * fu) * fv)
 
 
+@numba.njit(cache=True, inline="always")
+def _sample_rgb(
+    out: Float32Array,
+    u: int,
+    v: int,
+    texels: Float32Array,
+    offsets: npt.NDArray[np.int64],
+    tex: int,
+    level: int,
+    u_texels: float,
+    v_texels: float,
+    shade: float,
+) -> None:
+    """Bilinear RGB at once: one set of weights, three channels of the four texels."""
+    size = TEXTURE_SIZE >> level
+    mask = size - 1
+    scale = 1.0 / (1 << level)
+    uu = u_texels * scale + (_COORD_BIAS - 0.5)
+    vv = v_texels * scale + (_COORD_BIAS - 0.5)
+    iu = int(uu)
+    iv = int(vv)
+    fu = uu - iu
+    fv = vv - iv
+    base = offsets[tex, level]
+    row0 = base + (iv & mask) * size * 4
+    row1 = base + ((iv + 1) & mask) * size * 4
+    c0 = (iu & mask) * 4
+    c1 = ((iu + 1) & mask) * 4
+    w00 = (1.0 - fu) * (1.0 - fv) * shade
+    w01 = fu * (1.0 - fv) * shade
+    w10 = (1.0 - fu) * fv * shade
+    w11 = fu * fv * shade
+    for ch in range(3):
+        out[u, v, ch] = (
+            w00 * texels[row0 + c0 + ch]
+            + w01 * texels[row0 + c1 + ch]
+            + w10 * texels[row1 + c0 + ch]
+            + w11 * texels[row1 + c1 + ch]
+        )
+
+
 _COORD_BIAS = float(1 << 22)
 """Added to texel coordinates so that truncation is floor (a multiple of every level's size)."""
 
@@ -466,12 +507,10 @@ def _put(
     tv: float,
     shade: float,
 ) -> None:
-    channels = out.shape[2]
-    if channels == 1:
+    if out.shape[2] == 1:
         out[u, v, 0] = shade * _sample_luma(luma, offsets, tex, level, tu, tv)
     else:
-        for ch in range(channels):
-            out[u, v, ch] = shade * _sample(texels, offsets, tex, level, tu, tv, ch)
+        _sample_rgb(out, u, v, texels, offsets, tex, level, tu, tv, shade)
 
 
 @numba.njit(cache=True, parallel=True, fastmath=True)

@@ -208,10 +208,10 @@ _TEXTURES: dict[str, tuple[Callable[[], FloatImage], float]] = {
     "plant_green": (lambda: _carpet((0.12, 0.35, 0.12), "plant_green"), 0.4),
     # subjects' clothing: S1 dark, S2 light and striped
     "s1_jacket": (lambda: _fabric((0.06, 0.07, 0.11), "s1_jacket"), 0.6),
-    "s1_jeans": (lambda: _fabric((0.07, 0.09, 0.16), "s1_jeans"), 0.6),
+    "s1_jeans": (lambda: _fabric((0.1, 0.14, 0.3), "s1_jeans"), 0.6),
     "s1_hair": (lambda: _fabric((0.04, 0.03, 0.03), "s1_hair"), 0.3),
-    "s2_shirt": (lambda: _fabric((0.72, 0.66, 0.55), "s2_shirt", stripe_px=16, stripe_gain=0.6), 0.6),
-    "s2_trousers": (lambda: _fabric((0.36, 0.3, 0.2), "s2_trousers"), 0.6),
+    "s2_shirt": (lambda: _fabric((0.72, 0.66, 0.55), "s2_shirt", stripe_px=16, stripe_gain=0.35), 0.6),
+    "s2_trousers": (lambda: _fabric((0.05, 0.05, 0.05), "s2_trousers"), 0.6),
     "s2_hair": (lambda: _fabric((0.25, 0.15, 0.08), "s2_hair"), 0.3),
     "skin": (lambda: _fabric((0.62, 0.45, 0.36), "skin"), 0.3),
     "shoes": (lambda: _fabric((0.05, 0.05, 0.05), "shoes"), 0.3),

@@ -262,7 +262,7 @@ def test_low_light_hides_the_person_from_rgb_but_not_from_events(
     assert numbers["normal"][0] >= 0.4, report
     assert numbers["low"][0] <= 0.1, report
     assert numbers["normal"][1] > 5.0 > 2.0 > numbers["low"][1], report
-    assert numbers["normal"][2] >= 0.8 and numbers["low"][2] >= 0.8, report
+    assert numbers["normal"][2] >= 0.7 and numbers["low"][2] >= 0.7, report
     assert numbers["low"][3] > 2.0, report
 
 

@@ -139,3 +139,22 @@ def test_bad_parameter_is_refused_naming_it(ros_context: Any) -> None:
 
     with pytest.raises(SimError, match="parameter lighting='dusk' is not one of normal, low"):
         SimNode(context=ros_context, parameter_overrides=_overrides(lighting="dusk"))
+
+
+def test_real_time_pacing_never_runs_ahead_of_the_wall_clock(
+    ros_context: Any, ros_executor: Any, make_node: Any, spin: Any
+) -> None:
+    import time
+
+    from enavi_sim.node import SimNode
+
+    sim = SimNode(context=ros_context, parameter_overrides=_overrides(duration_s=0.6, real_time_factor=1.0))
+    ros_executor.add_node(sim)
+    try:
+        started = time.monotonic()
+        assert spin(lambda: sim.finished, timeout_s=30.0)
+        elapsed = time.monotonic() - started
+    finally:
+        ros_executor.remove_node(sim)
+        sim.destroy_node()
+    assert elapsed >= 0.55, f"0.6 simulated seconds took {elapsed:.2f} s of wall time at real_time_factor 1"
