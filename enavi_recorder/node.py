@@ -1,0 +1,728 @@
+"""``enavi-recorder``: the trigger-aware rosbag2 recorder node (the ROS shell around the cores).
+
+Run it with ``enavi-recorder --ros-args --params-file params/recorder.yaml``.
+
+Interfaces (node name ``enavi_recorder``):
+
+- subscribes, raw (serialized bytes, never deserialized for recording), to every configured
+  topic once a publisher appears on the graph, with QoS adapted to the publishers
+  (:mod:`enavi_recorder.qos`); a topic whose publishers offer a type other than the configured
+  one is reported and not recorded, the others go on;
+- ``~/start_episode``, ``~/stop_episode`` (``std_srvs/Trigger``), and optionally two ``/joy``
+  buttons (``start_button``, ``stop_button``, edge-triggered) do the same;
+- ``~/triggers`` (``enavi_msgs/TriggerEvent``, reliable): one message per trigger edge found in
+  the EVT3 stream; recorded in the bag as its own topic;
+- ``~/status`` (``enavi_msgs/RecorderStatus``, reliable + transient_local) and
+  ``/diagnostics`` at ``status_rate_hz``.
+
+Threads: the executor thread runs every callback; it only parses the few header fields it needs
+(:mod:`enavi_recorder.cdr`), scans EventPackets for trigger edges and queues the bytes. A
+writer thread (:class:`enavi_recorder.writer.EpisodeWriter`) does all disk I/O. Bag timestamps
+are the messages' receive times (rmw ``received_timestamp``), or the node clock under
+``use_sim_time``.
+
+On SIGINT/SIGTERM the open episode is ended (``interrupted``), the queue is written out, the bag
+closed and the sidecar written. After SIGKILL the bag folder holds every segment flushed before
+(at most ``flush_interval_s`` plus the queue are lost; see :mod:`enavi_recorder.bag`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import time
+from functools import partial
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from enavi_msgs.msg import RecorderStatus, TopicStatus, TriggerEvent
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.utilities import try_shutdown
+from sensor_msgs.msg import Joy
+from std_srvs.srv import Trigger
+
+from enavi_msgs_py import typestore
+from enavi_recorder.cdr import CdrError, parse_event_packet, parse_image_info
+from enavi_recorder.config import EVENTS, IMAGE, ROLES, EpisodeInfo, RecorderConfig, TopicSpec
+from enavi_recorder.episode import (
+    STATUS_COMPLETE,
+    STATUS_INTERRUPTED,
+    Sidecar,
+    disk_free_bytes,
+    next_episode_name,
+)
+from enavi_recorder.errors import RecorderError
+from enavi_recorder.health import StreamHealth, WarningThrottle
+from enavi_recorder.qos import offered_qos, subscription_qos
+from enavi_recorder.triggers import TriggerScanner
+from enavi_recorder.writer import EpisodeWriter
+from enavi_sync.cli import command
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from rclpy.subscription import Subscription
+    from rclpy.topic_endpoint_info import TopicEndpointInfo
+    from rosbags.interfaces import Qos
+
+__all__ = ["RecorderNode", "main"]
+
+NODE_NAME = "enavi_recorder"
+TRIGGERS_KEY = "triggers"
+TRIGGER_TYPE = "enavi_msgs/msg/TriggerEvent"
+TRIGGER_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+STATUS_QOS = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _float_range(low: float, high: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+
+
+def _int_range(low: int, high: int) -> list[IntegerRange]:
+    return [IntegerRange(from_value=low, to_value=high, step=1)]
+
+
+# name -> (default, description, ranges); read once, read-only.
+_PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {
+    "output_folder": ("~/enavi_recordings", "root folder; one subfolder (bag + sidecar) per episode", {}),
+    "storage": ("mcap", "rosbag2 storage: mcap or sqlite3", {}),
+    "flush_interval_s": (
+        1.0,
+        "the bag is made durable and readable at least this often (a hard kill loses at most this)",
+        {"floating_point_range": _float_range(0.05, 600.0)},
+    ),
+    "fsync": (True, "fsync finished segments, metadata.yaml and the sidecar", {}),
+    "writer_queue_max_mb": (
+        512.0,
+        "bound of the writer queue; messages that do not fit are counted as dropped",
+        {"floating_point_range": _float_range(1.0, 65536.0)},
+    ),
+    "max_episode_duration_s": (
+        0.0,
+        "split episodes automatically after this long (0: never)",
+        {"floating_point_range": _float_range(0.0, 86400.0)},
+    ),
+    "min_disk_free_mb": (
+        2048.0,
+        "refuse to start (and end the open episode) below this much free disk",
+        {"floating_point_range": _float_range(0.0, 1e9)},
+    ),
+    "auto_start": (False, "start an episode as soon as the node is up", {}),
+    "extra_topics": ([], "further topics to record: /name or /name:pkg/msg/Type", {}),
+    "subscription_depth": (
+        100,
+        "KeepLast depth of every subscription",
+        {"integer_range": _int_range(1, 100000)},
+    ),
+    "start_button": (-1, "/joy button index that starts an episode (-1: none)", {}),
+    "stop_button": (-1, "/joy button index that stops the episode (-1: none)", {}),
+    "expected_trigger_rate_hz": (
+        30.0,
+        "the camera trigger rate",
+        {"floating_point_range": _float_range(0.1, 10000.0)},
+    ),
+    "trigger_rate_tolerance": (
+        0.1,
+        "warn when the rising-edge rate is off by more than this fraction",
+        {"floating_point_range": _float_range(0.0, 1.0)},
+    ),
+    "frame_trigger_max_latency_s": (
+        0.1,
+        "longest delay from a trigger edge's packet stamp to its RGB frame's stamp",
+        {"floating_point_range": _float_range(0.001, 10.0)},
+    ),
+    "quiet_timeout_s": (
+        1.0,
+        "a sensor or odometry topic silent for this long is reported",
+        {"floating_point_range": _float_range(0.05, 3600.0)},
+    ),
+    "status_rate_hz": (
+        1.0,
+        "rate of ~/status and /diagnostics",
+        {"floating_point_range": _float_range(0.05, 100.0)},
+    ),
+    "discovery_period_s": (
+        0.5,
+        "how often the graph is searched for configured topics",
+        {"floating_point_range": _float_range(0.05, 60.0)},
+    ),
+    "warning_throttle_s": (
+        5.0,
+        "the same warning is logged at most once per this interval",
+        {"floating_point_range": _float_range(0.0, 3600.0)},
+    ),
+}
+for _role in ROLES:
+    _PARAMETERS[f"topics.{_role.role}"] = (
+        _role.default_topic,
+        f"topic of the {_role.role} role ('' : off)",
+        {},
+    )
+    _PARAMETERS[f"types.{_role.role}"] = (_role.default_type, f"expected type of the {_role.role} role", {})
+
+# Episode description: read at each start (may be changed between episodes with `ros2 param set`).
+_EPISODE_PARAMETERS: dict[str, tuple[Any, str]] = {
+    "episode.map": ("lab", "where the episode is recorded (part of its folder name)"),
+    "episode.path": ("P1", "the person's route: P1 (simple), P2, P3"),
+    "episode.subject": ("S1", "who walks"),
+    "episode.lighting": ("normal", "normal or low"),
+    "episode.operator": ("", "who drives"),
+    "episode.notes": ("", "free text for the sidecar"),
+    "episode.calibration": (False, "a blinking-checkerboard calibration episode"),
+}
+
+
+def _import_message_class(type_name: str) -> Any:
+    package, _, name = type_name.split("/")
+    module = importlib.import_module(f"{package}.msg")
+    return getattr(module, name)
+
+
+def _offered(info: TopicEndpointInfo) -> Qos:
+    profile = info.qos_profile
+    return offered_qos(
+        history=int(profile.history),
+        depth=int(profile.depth),
+        reliability=int(profile.reliability),
+        durability=int(profile.durability),
+        deadline_ns=profile.deadline.nanoseconds,
+        lifespan_ns=profile.lifespan.nanoseconds,
+        liveliness=int(profile.liveliness),
+        liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+@dataclasses.dataclass
+class _Subscribed:
+    spec: TopicSpec
+    type_name: str
+    subscription: Subscription
+    reliable: bool
+
+
+class RecorderNode(Node):
+    """The recorder: raw subscriptions, episodes, trigger scan, stream health, status.
+
+    Args:
+        **kwargs: passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
+            ``cli_args``, ...).
+
+    Raises:
+        RecorderError: a parameter has a bad value (named in the message).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        values = {name: self.get_parameter(name).value for name in _PARAMETERS}
+        self.config = RecorderConfig.from_parameters(values)
+        self._episode_info()  # validate the episode description now, not at the first start
+        config = self.config
+        self._output_folder = Path(config.output_folder).expanduser()
+        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._specs = {spec.key: spec for spec in config.topic_specs()}
+        self._health = StreamHealth(config, time.monotonic())
+        self._throttle = WarningThrottle(config.warning_throttle_s)
+        self._scanner = TriggerScanner()
+        self._writer = EpisodeWriter(
+            typestore=typestore(),
+            storage=config.storage,
+            fsync=config.fsync,
+            flush_interval_s=config.flush_interval_s,
+            max_queue_bytes=int(config.writer_queue_max_mb * 1e6),
+        )
+        self._subscribed: dict[str, _Subscribed] = {}
+        self._reported_problems: dict[str, str] = {}
+        self._recording = False
+        self._closed = False
+        self._episode_name = ""
+        self._episode_folder: Path | None = None
+        self._episode_started_s = 0.0
+        self._episode_split_count = 0
+        self._event_sensor: dict[str, int] | None = None
+        self._rgb_sensor: dict[str, Any] | None = None
+        self._joy_buttons: list[int] = []
+        self._disk_free_bytes = disk_free_bytes(self._output_folder)
+
+        self._trigger_publisher = self.create_publisher(TriggerEvent, "~/triggers", TRIGGER_QOS)
+        self._status_publisher = self.create_publisher(RecorderStatus, "~/status", STATUS_QOS)
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self._writer.add_topic(
+            TRIGGERS_KEY,
+            self._trigger_publisher.topic_name,
+            TRIGGER_TYPE,
+            [self._own_offered_qos(TRIGGER_QOS)],
+        )
+        self.create_service(Trigger, "~/start_episode", self._on_start_service)
+        self.create_service(Trigger, "~/stop_episode", self._on_stop_service)
+        self.create_timer(config.discovery_period_s, self._discover)
+        self.create_timer(1.0 / config.status_rate_hz, self._publish_status)
+        self._discover()
+        self.get_logger().info(
+            f"recording to {self._output_folder} ({config.storage}, flush every "
+            f"{config.flush_interval_s:g} s, queue {config.writer_queue_max_mb:g} MB); topics: "
+            + ", ".join(f"{spec.key}={spec.topic}" for spec in self._specs.values())
+        )
+        if config.auto_start:
+            ok, message = self.start_episode()
+            (self.get_logger().info if ok else self.get_logger().error)(message)
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> None:
+        for name, (default, description, ranges) in _PARAMETERS.items():
+            descriptor = ParameterDescriptor(description=description, read_only=True, **ranges)
+            if isinstance(default, list):
+                descriptor.type = ParameterType.PARAMETER_STRING_ARRAY
+            self.declare_parameter(name, default, descriptor)
+        for name, (default, description) in _EPISODE_PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+
+    def _episode_info(self) -> EpisodeInfo:
+        values = {name.split(".", 1)[1]: self.get_parameter(name).value for name in _EPISODE_PARAMETERS}
+        return EpisodeInfo(**values)
+
+    @staticmethod
+    def _own_offered_qos(profile: QoSProfile) -> Qos:
+        return offered_qos(
+            history=int(profile.history),
+            depth=int(profile.depth),
+            reliability=int(profile.reliability),
+            durability=int(profile.durability),
+            deadline_ns=profile.deadline.nanoseconds,
+            lifespan_ns=profile.lifespan.nanoseconds,
+            liveliness=int(profile.liveliness),
+            liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
+            avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+        )
+
+    # -- episodes ---------------------------------------------------------------------------
+
+    @property
+    def recording(self) -> bool:
+        """True while an episode is open."""
+        return self._recording
+
+    @property
+    def episode_folder(self) -> Path | None:
+        """Folder of the open (or last) episode."""
+        return self._episode_folder
+
+    def start_episode(self) -> tuple[bool, str]:
+        """Open a new episode; return whether it started and a one-line message."""
+        if self._closed:
+            return False, "the recorder is shutting down"
+        if self._recording:
+            return False, f"already recording {self._episode_name}"
+        try:
+            info = self._episode_info()
+        except RecorderError as error:
+            return False, f"not started: {error}"
+        free = disk_free_bytes(self._output_folder)
+        self._disk_free_bytes = free
+        if free < self.config.min_disk_free_mb * 1e6:
+            return False, (
+                f"not started: {free / 1e6:.0f} MB free on {self._output_folder}, "
+                f"below min_disk_free_mb={self.config.min_disk_free_mb:g}"
+            )
+        try:
+            self._output_folder.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            return False, f"not started: cannot create {self._output_folder} ({error.strerror})"
+        name = next_episode_name(self._output_folder, info.name_prefix)
+        folder = self._output_folder / name
+        sidecar = Sidecar(
+            folder=folder,
+            info=info,
+            started_utc=Sidecar.now_utc(),
+            topics={spec.key: spec.topic for spec in self._specs.values() if spec.role is not None},
+            expected_trigger_rate_hz=self.config.expected_trigger_rate_hz,
+            parameters={**self.config.as_dict(), "episode": dataclasses.asdict(info)},
+            fsync=self.config.fsync,
+        )
+        if self._event_sensor:
+            sidecar.event_sensor = dict(self._event_sensor)
+        if self._rgb_sensor:
+            sidecar.rgb_sensor = dict(self._rgb_sensor)
+        self._health.reset_counts(time.monotonic())
+        self._writer.begin_episode(folder, sidecar)
+        self._recording = True
+        self._episode_name = name
+        self._episode_folder = folder
+        self._episode_started_s = time.monotonic()
+        return True, f"recording {name} into {folder}"
+
+    def stop_episode(self, status: str = STATUS_COMPLETE, reason: str = "") -> tuple[bool, str]:
+        """End the open episode; return whether one was open and a one-line message."""
+        if not self._recording:
+            return False, "not recording"
+        self._writer.end_episode(status, reason, self._health.counters())
+        self._recording = False
+        return True, f"stopped {self._episode_name} ({status}{': ' + reason if reason else ''})"
+
+    def _on_start_service(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.start_episode()
+        (self.get_logger().info if response.success else self.get_logger().warning)(response.message)
+        return response
+
+    def _on_stop_service(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.stop_episode()
+        (self.get_logger().info if response.success else self.get_logger().warning)(response.message)
+        return response
+
+    def _split_if_due(self, now_s: float) -> None:
+        limit = self.config.max_episode_duration_s
+        if self._recording and limit > 0 and now_s - self._episode_started_s >= limit:
+            previous = self._episode_name
+            self.stop_episode(STATUS_COMPLETE, f"split after max_episode_duration_s={limit:g}")
+            ok, message = self.start_episode()
+            self.get_logger().info(f"episode {previous} split: {message}")
+            if not ok:
+                self.get_logger().error(message)
+
+    # -- discovery and subscriptions ----------------------------------------------------------
+
+    def _discover(self) -> None:
+        for key, spec in self._specs.items():
+            publishers = self.get_publishers_info_by_topic(spec.topic)
+            if not publishers:
+                continue
+            subscribed = self._subscribed.get(key)
+            if subscribed is not None:
+                self._check_publishers(subscribed, publishers)
+                continue
+            types = sorted({info.topic_type for info in publishers})
+            if spec.expected_type and types != [spec.expected_type]:
+                self._problem(
+                    key,
+                    "/".join(types),
+                    f"{spec.topic} has type {', '.join(types)}, expected {spec.expected_type}: not recorded",
+                )
+                continue
+            if len(types) > 1:
+                self._problem(
+                    key, "/".join(types), f"{spec.topic} has several types ({', '.join(types)}): not recorded"
+                )
+                continue
+            self._subscribe(spec, types[0], publishers)
+
+    def _problem(self, key: str, type_name: str, text: str) -> None:
+        self._health.set_graph_type(key, type_name, text)
+        if self._reported_problems.get(key) != text:
+            self._reported_problems[key] = text
+            self.get_logger().error(text)
+
+    def _subscribe(self, spec: TopicSpec, type_name: str, publishers: Sequence[TopicEndpointInfo]) -> None:
+        try:
+            message_class = _import_message_class(type_name)
+        except (ImportError, AttributeError, ValueError):
+            self._problem(
+                spec.key, type_name, f"{spec.topic}: type {type_name} is not installed here: not recorded"
+            )
+            return
+        if type_name not in typestore().fielddefs:
+            self._problem(
+                spec.key, type_name, f"{spec.topic}: type {type_name} unknown to the bag writer: not recorded"
+            )
+            return
+        offered = [_offered(info) for info in publishers]
+        chosen = subscription_qos(offered, latched=spec.latched)
+        subscription = self.create_subscription(
+            message_class,
+            spec.topic,
+            partial(self._on_message, spec.key),
+            self._subscription_profile(chosen.reliable, chosen.transient_local),
+            raw=True,
+        )
+        self._subscribed[spec.key] = _Subscribed(spec, type_name, subscription, chosen.reliable)
+        self._health.set_graph_type(spec.key, type_name)
+        self._writer.add_topic(spec.key, spec.topic, type_name, offered)
+        self.get_logger().info(
+            f"recording {spec.topic} ({type_name}, {'reliable' if chosen.reliable else 'best effort'}"
+            f"{', transient_local' if chosen.transient_local else ''}, {len(publishers)} publisher(s))"
+        )
+
+    def _subscription_profile(self, reliable: bool, transient_local: bool) -> QoSProfile:
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=self.config.subscription_depth,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE,
+        )
+
+    def _check_publishers(self, subscribed: _Subscribed, publishers: Sequence[TopicEndpointInfo]) -> None:
+        spec = subscribed.spec
+        types = sorted({info.topic_type for info in publishers})
+        if types != [subscribed.type_name]:
+            self._problem(
+                spec.key,
+                subscribed.type_name,
+                f"{spec.topic}: a publisher of {', '.join(t for t in types if t != subscribed.type_name)} "
+                f"appeared beside {subscribed.type_name}; only {subscribed.type_name} is recorded",
+            )
+        if subscribed.reliable and not subscription_qos([_offered(info) for info in publishers]).reliable:
+            # A best-effort publisher appeared: a reliable subscription would never hear it.
+            self.destroy_subscription(subscribed.subscription)
+            subscribed.subscription = self.create_subscription(
+                _import_message_class(subscribed.type_name),
+                spec.topic,
+                partial(self._on_message, spec.key),
+                self._subscription_profile(reliable=False, transient_local=False),
+                raw=True,
+            )
+            subscribed.reliable = False
+            self.get_logger().warning(
+                f"{spec.topic}: a best-effort publisher appeared; now subscribed best effort"
+            )
+
+    # -- messages ---------------------------------------------------------------------------
+
+    def _on_message(self, key: str, data: bytes, info: dict[str, Any]) -> None:
+        now_s = time.monotonic()
+        if self._use_sim_time:
+            timestamp_ns = self.get_clock().now().nanoseconds
+        else:
+            timestamp_ns = int(info.get("received_timestamp") or time.time_ns())
+        self._health.on_message(key, len(data), now_s)
+        if self._recording:
+            self._split_if_due(now_s)
+            self._writer.submit(key, timestamp_ns, data)
+        if key == EVENTS:
+            self._on_event_packet(data, timestamp_ns, now_s)
+        elif key == IMAGE:
+            self._on_image(data)
+        elif key == "joy":
+            self._on_joy(data)
+
+    def _on_event_packet(self, data: bytes, timestamp_ns: int, now_s: float) -> None:
+        try:
+            packet = parse_event_packet(data)
+        except CdrError as error:
+            self._health.on_corrupt_packet(str(error))
+            return
+        self._health.on_event_packet(packet.seq)
+        self._health.on_packet_stamp(packet.stamp_ns)
+        if packet.encoding != "evt3":
+            self._health.on_corrupt_packet(f"encoding {packet.encoding!r}, expected 'evt3'")
+            return
+        if packet.is_bigendian:
+            self._health.on_corrupt_packet("is_bigendian is set; EVT3 words are little-endian")
+            return
+        if self._event_sensor is None:
+            self._event_sensor = {"width": packet.width, "height": packet.height}
+            if self._recording:
+                self._writer.update_sidecar(event_sensor=dict(self._event_sensor))
+        edges = self._scanner.scan(packet)
+        if not edges:
+            return
+        self._health.on_trigger_edges(edges, now_s)
+        for edge in edges:
+            message = TriggerEvent()
+            message.header.stamp.sec, message.header.stamp.nanosec = divmod(edge.t_host_ns, 1_000_000_000)
+            message.header.frame_id = packet.frame_id
+            message.sensor_time_us = edge.t_sensor_us
+            message.rising = edge.rising
+            message.channel = edge.channel
+            message.packet_seq = edge.packet_seq
+            self._trigger_publisher.publish(message)
+            if self._recording:
+                self._writer.submit(TRIGGERS_KEY, timestamp_ns, serialize_message(message))
+
+    def _on_image(self, data: bytes) -> None:
+        try:
+            image = parse_image_info(data)
+        except CdrError:
+            return  # recorded as received; the sync reports unusable frames
+        self._health.on_frame(image.stamp_ns)
+        if self._rgb_sensor is None:
+            self._rgb_sensor = {"width": image.width, "height": image.height, "encoding": image.encoding}
+            if self._recording:
+                self._writer.update_sidecar(rgb_sensor=dict(self._rgb_sensor))
+
+    def _on_joy(self, data: bytes) -> None:
+        try:
+            joy = deserialize_message(data, Joy)
+        except Exception:  # a malformed Joy is recorded as received, not acted on
+            return
+        buttons = list(joy.buttons)
+        previous, self._joy_buttons = self._joy_buttons, buttons
+
+        def pressed(index: int) -> bool:
+            if not 0 <= index < len(buttons):
+                return False
+            was = index < len(previous) and bool(previous[index])
+            return bool(buttons[index]) and not was
+
+        for index, action, label in (
+            (self.config.start_button, self.start_episode, "start"),
+            (self.config.stop_button, self.stop_episode, "stop"),
+        ):
+            if pressed(index):
+                ok, message = action()
+                (self.get_logger().info if ok else self.get_logger().warning)(f"{label} button: {message}")
+
+    # -- status -----------------------------------------------------------------------------
+
+    def _publish_status(self) -> None:
+        now_s = time.monotonic()
+        logger = self.get_logger()
+        for event in self._writer.drain_events():
+            (logger.error if event.kind == "broken" else logger.info)(event.text)
+        stats = self._writer.stats()
+        self._disk_free_bytes = disk_free_bytes(self._output_folder)
+        if self._recording and stats.broken_reason and stats.episode == self._episode_name:
+            self.stop_episode(STATUS_INTERRUPTED, stats.broken_reason)
+        if self._recording and self._disk_free_bytes < self.config.min_disk_free_mb * 1e6:
+            _, message = self.stop_episode(
+                STATUS_INTERRUPTED, f"disk nearly full ({self._disk_free_bytes / 1e6:.0f} MB free)"
+            )
+            logger.error(message)
+        report = self._health.report(
+            now_s=now_s,
+            written_messages=stats.written_messages,
+            written_bytes=stats.written_bytes,
+            dropped=stats.dropped,
+            disk_free_bytes=self._disk_free_bytes,
+            broken_reason=stats.broken_reason if stats.episode == self._episode_name else "",
+            events_topic_recorded=EVENTS in self._specs,
+        )
+        for kind, text in report.warnings:
+            if self._throttle.due(kind, now_s):
+                logger.warning(text)
+
+        status = RecorderStatus()
+        status.header.stamp = self.get_clock().now().to_msg()
+        status.recording = self._recording
+        status.episode_name = self._episode_name
+        status.episode_path = str(self._episode_folder or "")
+        status.episode_duration_s = now_s - self._episode_started_s if self._recording else 0.0
+        status.bytes_written = sum(stats.written_bytes.values())
+        status.write_rate_bytes_per_s = report.write_rate_bytes_per_s
+        status.disk_free_bytes = self._disk_free_bytes
+        for topic in report.topics:
+            entry = TopicStatus()
+            entry.name = topic.name
+            entry.type = topic.type
+            entry.message_count = topic.message_count
+            entry.bytes_recorded = topic.bytes_recorded
+            entry.rate_hz = topic.rate_hz
+            entry.seconds_since_last = topic.seconds_since_last
+            entry.healthy = topic.healthy
+            status.topics.append(entry)
+        status.trigger_rate_hz = report.trigger_rate_hz
+        status.expected_trigger_rate_hz = self.config.expected_trigger_rate_hz
+        status.trigger_edges_rising = report.trigger_edges_rising
+        status.trigger_edges_falling = report.trigger_edges_falling
+        status.frames_without_trigger = report.frames_without_trigger
+        status.triggers_without_frame = report.triggers_without_frame
+        status.event_packet_seq_gaps = report.event_packet_seq_gaps
+        status.corrupt_event_packets = report.corrupt_event_packets
+        status.healthy = report.healthy
+        status.warnings = [text for _, text in report.warnings]
+        self._status_publisher.publish(status)
+        self._diagnostics_publisher.publish(self._diagnostics(status, stats.dropped))
+
+    def _diagnostics(self, status: RecorderStatus, dropped: dict[str, int]) -> DiagnosticArray:
+        array = DiagnosticArray()
+        array.header.stamp = status.header.stamp
+        main = DiagnosticStatus()
+        main.name = f"{self.get_name()}: recorder"
+        main.hardware_id = self.get_name()
+        broken = any(
+            text.startswith("episode broken") or text.startswith("disk nearly full")
+            for text in status.warnings
+        )
+        main.level = (
+            DiagnosticStatus.ERROR
+            if broken
+            else (DiagnosticStatus.OK if status.healthy else DiagnosticStatus.WARN)
+        )
+        state = f"recording {status.episode_name}" if status.recording else "idle"
+        main.message = state if status.healthy else f"{state}; {status.warnings[0]}"
+        main.values = [
+            KeyValue(key=key, value=str(value))
+            for key, value in (
+                ("recording", status.recording),
+                ("episode", status.episode_name),
+                ("bytes_written", status.bytes_written),
+                ("write_rate_bytes_per_s", round(status.write_rate_bytes_per_s)),
+                ("disk_free_bytes", status.disk_free_bytes),
+                ("trigger_rate_hz", round(status.trigger_rate_hz, 2)),
+                ("frames_without_trigger", status.frames_without_trigger),
+                ("triggers_without_frame", status.triggers_without_frame),
+                ("event_packet_seq_gaps", status.event_packet_seq_gaps),
+                ("corrupt_event_packets", status.corrupt_event_packets),
+                ("messages_dropped_queue_full", sum(dropped.values())),
+            )
+        ]
+        array.status.append(main)
+        for topic in status.topics:
+            entry = DiagnosticStatus()
+            entry.name = f"{self.get_name()}: {topic.name}"
+            entry.hardware_id = self.get_name()
+            entry.level = DiagnosticStatus.OK if topic.healthy else DiagnosticStatus.WARN
+            entry.message = f"{topic.rate_hz:.1f} Hz" if topic.healthy else "not healthy"
+            entry.values = [
+                KeyValue(key="type", value=topic.type),
+                KeyValue(key="message_count", value=str(topic.message_count)),
+                KeyValue(key="rate_hz", value=f"{topic.rate_hz:.2f}"),
+                KeyValue(key="seconds_since_last", value=f"{topic.seconds_since_last:.2f}"),
+            ]
+            array.status.append(entry)
+        return array
+
+    # -- shutdown ---------------------------------------------------------------------------
+
+    def close(self, timeout_s: float = 60.0) -> None:
+        """End the open episode (``interrupted``), write out the queue, close the bag. Idempotent."""
+        if self._closed:
+            return
+        if self._recording:
+            _, message = self.stop_episode(STATUS_INTERRUPTED, "recorder shut down while recording")
+            self.get_logger().info(message)
+        self._closed = True
+        if not self._writer.close(timeout_s):
+            self.get_logger().error(f"the writer did not finish within {timeout_s:g} s")
+        for event in self._writer.drain_events():
+            (self.get_logger().error if event.kind == "broken" else self.get_logger().info)(event.text)
+
+    def wait_until_written(self, timeout_s: float = 10.0) -> bool:
+        """Wait until everything queued so far is handled by the writer (tests, tools)."""
+        return self._writer.wait_until_idle(timeout_s)
+
+    def destroy_node(self) -> None:
+        """Close the recording, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+@command("enavi-recorder")
+def main(args: list[str] | None = None) -> int:
+    """Run the recorder node until shutdown (Ctrl-C or SIGTERM end the episode cleanly)."""
+    rclpy.init(args=args)
+    node: RecorderNode | None = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        try_shutdown()
+    return 0
