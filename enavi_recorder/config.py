@@ -186,8 +186,9 @@ class RecorderConfig:
         expected_trigger_rate_hz: the camera trigger's rate (30 Hz on the robot).
         trigger_rate_tolerance: warn when the measured rising-edge rate is off by more than
             this fraction of the expected rate.
-        frame_trigger_max_latency_s: an RGB frame is matched to a rising edge stamped at most
-            this long before it (host clocks); older unmatched edges count as frames dropped.
+        frame_latency_s: nominal delay from a rising edge's EventPacket stamp to its RGB frame's
+            stamp (exposure + readout + transfer); the recorder then follows the measured delay.
+            Frames pair with edges within half a trigger period of this delay.
         quiet_timeout_s: a watched topic that had been flowing is reported quiet after this long.
         status_rate_hz: rate of ``~/status`` and ``/diagnostics``.
         discovery_period_s: how often the ROS graph is searched for configured topics.
@@ -214,7 +215,7 @@ class RecorderConfig:
     stop_button: int = -1
     expected_trigger_rate_hz: float = 30.0
     trigger_rate_tolerance: float = 0.1
-    frame_trigger_max_latency_s: float = 0.1
+    frame_latency_s: float = 0.025
     quiet_timeout_s: float = 1.0
     status_rate_hz: float = 1.0
     discovery_period_s: float = 0.5
@@ -231,7 +232,7 @@ class RecorderConfig:
             ("min_disk_free_mb", 0.0, 1e9),
             ("expected_trigger_rate_hz", 0.1, 10000.0),
             ("trigger_rate_tolerance", 0.0, 1.0),
-            ("frame_trigger_max_latency_s", 0.001, 10.0),
+            ("frame_latency_s", 0.0, 10.0),
             ("quiet_timeout_s", 0.05, 3600.0),
             ("status_rate_hz", 0.05, 100.0),
             ("discovery_period_s", 0.05, 60.0),

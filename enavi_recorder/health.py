@@ -12,7 +12,7 @@ What is checked and why:
   ``external``) or the cable is off; a rate off the expected 30 Hz means a wrong trigger source.
 - **RGB frames per rising edge.** Every rising edge starts one exposure, so every edge should be
   followed by one frame. :class:`FrameTriggerMatcher` pairs them by host time (a frame is stamped
-  at most ``frame_trigger_max_latency_s`` after its edge's packet); an edge left without a frame
+  about ``frame_latency_s`` after its edge's packet); an edge left without a frame
   is a dropped frame, a frame without an edge an untriggered (free-running) camera.
 - **EventPacket seq.** The driver numbers packets; a jump is packets lost before the recorder.
 - **Per-topic rates and silence.** Streams that never pause on purpose (events, image,
@@ -25,6 +25,8 @@ from __future__ import annotations
 import collections
 import dataclasses
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping
@@ -40,74 +42,103 @@ __all__ = [
     "WarningThrottle",
 ]
 
-_EDGE_EARLY_TOLERANCE_NS = 5_000_000  # a frame stamp may precede its edge's packet stamp by jitter
-
 
 class FrameTriggerMatcher:
     """Pair RGB frames with rising trigger edges by host time, counting the unpaired ones.
 
-    Edges and frames both arrive in time order (separately). A frame stamped ``t_f`` takes the
-    oldest unpaired edge stamped within ``[t_f - max_latency, t_f + 5 ms]``. An edge older than
-    every such window is a frame that never came (``triggers_without_frame``); a frame with no
-    edge in its window was not triggered (``frames_without_trigger``). Items wait until the
-    other stream has moved past them, so a frame that arrives before its edge's packet is still
-    paired.
+    An edge's host time is the stamp of the EventPacket that carried it; a frame's is its
+    ``header.stamp``, a delay ``L`` later (exposure, readout, transfer; it may exceed one
+    trigger period ``T``). A frame stamped ``t_f`` pairs with the unpaired edge closest to
+    ``t_f - L`` within half a period of it. ``L`` starts at the configured nominal delay and
+    follows the median of the last 16 pairs, so it tracks the real delay as long as the nominal
+    one is within ``T/2`` of it (beyond that the pairing is off by whole periods, and only the
+    first and last items of a stream are miscounted). A frame is judged once the event stream
+    has passed its window (every edge it could take is in); an edge once judged frames (or the
+    stamp clock, when frames stop) have passed the window of every frame that could take it.
+    Unpaired edges are frames that never came (``triggers_without_frame``); unpaired frames
+    were not triggered (``frames_without_trigger``).
 
     Args:
-        max_latency_ns: longest delay from an edge's packet stamp to its frame's stamp.
+        latency_ns: nominal delay from an edge's packet stamp to its frame's stamp.
+        period_ns: the trigger period.
     """
 
-    def __init__(self, max_latency_ns: int) -> None:
-        self.max_latency_ns = max_latency_ns
-        self._edges: collections.deque[int] = collections.deque()
+    def __init__(self, *, latency_ns: int, period_ns: int) -> None:
+        self._nominal_latency_ns = latency_ns
+        self._half_window_ns = period_ns // 2
+        self._edges: list[int] = []
         self._frames: collections.deque[int] = collections.deque()
+        self._delays_ns: collections.deque[int] = collections.deque(maxlen=16)
+        self._edge_clock_ns = -(2**62)  # newest EventPacket stamp
+        self._judged_frame_ns = -(2**62)  # newest judged frame stamp
         self.matched = 0
         self.frames_without_trigger = 0
         self.triggers_without_frame = 0
+
+    @property
+    def latency_ns(self) -> int:
+        """The current edge-to-frame delay: the median of recent pairs, or the nominal one."""
+        if not self._delays_ns:
+            return self._nominal_latency_ns
+        return int(np.median(np.fromiter(self._delays_ns, np.int64)))
 
     def reset_counts(self) -> None:
         """Zero the counters (pending items stay and are judged later)."""
         self.matched = self.frames_without_trigger = self.triggers_without_frame = 0
 
+    def add_packet(self, t_host_ns: int) -> None:
+        """An EventPacket stamped ``t_host_ns`` arrived (add its edges first)."""
+        self._edge_clock_ns = max(self._edge_clock_ns, t_host_ns)
+        self._judge()
+
     def add_edge(self, t_host_ns: int) -> None:
         """A rising edge whose packet was stamped ``t_host_ns``."""
         self._edges.append(t_host_ns)
-        self._match()
 
     def add_frame(self, t_host_ns: int) -> None:
         """An RGB frame stamped ``t_host_ns``."""
         self._frames.append(t_host_ns)
-        self._match()
+        self._judge()
 
     def expire(self, now_host_ns: int) -> None:
-        """Judge items the other stream can no longer pair, given the stamp time ``now_host_ns``.
+        """Judge what a stream that stopped leaves pending, given the stamp clock ``now_host_ns``.
 
         ``now_host_ns`` is the newest stamp seen on either stream (the data's own clock, so a
-        replay at any speed is judged like the live streams). An edge is given up
-        ``max_latency`` after its stamp; a frame too (no edge for it can arrive any more).
+        replay at any speed is judged like the live streams).
         """
-        horizon = now_host_ns - self.max_latency_ns
-        while self._edges and self._edges[0] < horizon:
-            self._edges.popleft()
-            self.triggers_without_frame += 1
-        while self._frames and self._frames[0] < horizon:
-            self._frames.popleft()
-            self.frames_without_trigger += 1
+        while self._frames and self._frames[0] + self._half_window_ns <= now_host_ns:
+            self._judge_frame(self._frames.popleft())
+        self._judged_frame_ns = max(self._judged_frame_ns, now_host_ns - self._half_window_ns)
+        self._drop_old_edges()
 
-    def _match(self) -> None:
-        edges, frames = self._edges, self._frames
-        while edges and frames:
-            edge, frame = edges[0], frames[0]
-            if edge < frame - self.max_latency_ns:
-                edges.popleft()
-                self.triggers_without_frame += 1
-            elif edge > frame + _EDGE_EARLY_TOLERANCE_NS:
-                frames.popleft()
-                self.frames_without_trigger += 1
-            else:
-                edges.popleft()
-                frames.popleft()
-                self.matched += 1
+    def _judge(self) -> None:
+        latency_ns = self.latency_ns
+        while self._frames and self._frames[0] - latency_ns + self._half_window_ns <= self._edge_clock_ns:
+            self._judge_frame(self._frames.popleft())
+            latency_ns = self.latency_ns
+        self._drop_old_edges()
+
+    def _judge_frame(self, frame_ns: int) -> None:
+        self._judged_frame_ns = max(self._judged_frame_ns, frame_ns)
+        target_ns = frame_ns - self.latency_ns
+        best, best_distance = -1, self._half_window_ns
+        for index, edge_ns in enumerate(self._edges):
+            distance = abs(edge_ns - target_ns)
+            if distance < best_distance:
+                best, best_distance = index, distance
+        if best < 0:
+            self.frames_without_trigger += 1
+            return
+        edge_ns = self._edges.pop(best)
+        self._delays_ns.append(frame_ns - edge_ns)
+        self.matched += 1
+
+    def _drop_old_edges(self) -> None:
+        # No frame judged later can take an edge more than half a window before its target.
+        horizon = self._judged_frame_ns - self.latency_ns - self._half_window_ns
+        kept = [edge for edge in self._edges if edge > horizon]
+        self.triggers_without_frame += len(self._edges) - len(kept)
+        self._edges = kept
 
 
 class WarningThrottle:
@@ -226,7 +257,10 @@ class StreamHealth:
         self._started_s = now_s
         self._last_report_s = now_s
         self._bytes_at_report = 0
-        self._matcher = FrameTriggerMatcher(int(config.frame_trigger_max_latency_s * 1e9))
+        self._matcher = FrameTriggerMatcher(
+            latency_ns=int(config.frame_latency_s * 1e9),
+            period_ns=int(1e9 / config.expected_trigger_rate_hz),
+        )
         self._last_seq: int | None = None
         self.seq_gaps = 0
         self.seq_restarts = 0
@@ -284,8 +318,9 @@ class StreamHealth:
         self.last_corrupt_reason = reason
 
     def on_packet_stamp(self, t_host_ns: int) -> None:
-        """An EventPacket stamped ``t_host_ns`` arrived (advances the stamp clock)."""
+        """An EventPacket stamped ``t_host_ns`` was scanned (call after its edges)."""
         self._newest_stamp_ns = max(self._newest_stamp_ns, t_host_ns)
+        self._matcher.add_packet(t_host_ns)
 
     def on_trigger_edges(self, edges: Iterable[TriggerEdge], now_s: float) -> None:
         """Edges found in one packet."""

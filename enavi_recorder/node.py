@@ -140,10 +140,10 @@ _PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {
         "warn when the rising-edge rate is off by more than this fraction",
         {"floating_point_range": _float_range(0.0, 1.0)},
     ),
-    "frame_trigger_max_latency_s": (
-        0.1,
-        "longest delay from a trigger edge's packet stamp to its RGB frame's stamp",
-        {"floating_point_range": _float_range(0.001, 10.0)},
+    "frame_latency_s": (
+        0.025,
+        "nominal delay from a rising edge's EventPacket stamp to its RGB frame's stamp (then measured)",
+        {"floating_point_range": _float_range(0.0, 10.0)},
     ),
     "quiet_timeout_s": (
         1.0,
@@ -280,7 +280,7 @@ class RecorderNode(Node):
         )
         if config.auto_start:
             ok, message = self.start_episode()
-            (self.get_logger().info if ok else self.get_logger().error)(message)
+            self._log_outcome(ok, message)
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -375,14 +375,21 @@ class RecorderNode(Node):
         self._recording = False
         return True, f"stopped {self._episode_name} ({status}{': ' + reason if reason else ''})"
 
+    def _log_outcome(self, ok: bool, message: str) -> None:
+        # rclpy fixes a logging call site's severity at its first call: one site per severity.
+        if ok:
+            self.get_logger().info(message)
+        else:
+            self.get_logger().warning(message)
+
     def _on_start_service(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.start_episode()
-        (self.get_logger().info if response.success else self.get_logger().warning)(response.message)
+        self._log_outcome(response.success, response.message)
         return response
 
     def _on_stop_service(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self.stop_episode()
-        (self.get_logger().info if response.success else self.get_logger().warning)(response.message)
+        self._log_outcome(response.success, response.message)
         return response
 
     def _split_if_due(self, now_s: float) -> None:
@@ -516,7 +523,6 @@ class RecorderNode(Node):
             self._health.on_corrupt_packet(str(error))
             return
         self._health.on_event_packet(packet.seq)
-        self._health.on_packet_stamp(packet.stamp_ns)
         if packet.encoding != "evt3":
             self._health.on_corrupt_packet(f"encoding {packet.encoding!r}, expected 'evt3'")
             return
@@ -528,9 +534,8 @@ class RecorderNode(Node):
             if self._recording:
                 self._writer.update_sidecar(event_sensor=dict(self._event_sensor))
         edges = self._scanner.scan(packet)
-        if not edges:
-            return
         self._health.on_trigger_edges(edges, now_s)
+        self._health.on_packet_stamp(packet.stamp_ns)
         for edge in edges:
             message = TriggerEvent()
             message.header.stamp.sec, message.header.stamp.nanosec = divmod(edge.t_host_ns, 1_000_000_000)
@@ -574,15 +579,24 @@ class RecorderNode(Node):
         ):
             if pressed(index):
                 ok, message = action()
-                (self.get_logger().info if ok else self.get_logger().warning)(f"{label} button: {message}")
+                self._log_outcome(ok, f"{label} button: {message}")
+
+    def _log_writer_events(self) -> None:
+        logger = self.get_logger()
+        for event in self._writer.drain_events():
+            if event.kind == "broken":
+                logger.error(event.text)
+            elif event.kind == "closed":
+                logger.info(event.text)
+            else:
+                logger.debug(event.text)
 
     # -- status -----------------------------------------------------------------------------
 
     def _publish_status(self) -> None:
         now_s = time.monotonic()
         logger = self.get_logger()
-        for event in self._writer.drain_events():
-            (logger.error if event.kind == "broken" else logger.info)(event.text)
+        self._log_writer_events()
         stats = self._writer.stats()
         self._disk_free_bytes = disk_free_bytes(self._output_folder)
         if self._recording and stats.broken_reason and stats.episode == self._episode_name:
@@ -698,8 +712,7 @@ class RecorderNode(Node):
         self._closed = True
         if not self._writer.close(timeout_s):
             self.get_logger().error(f"the writer did not finish within {timeout_s:g} s")
-        for event in self._writer.drain_events():
-            (self.get_logger().error if event.kind == "broken" else self.get_logger().info)(event.text)
+        self._log_writer_events()
 
     def wait_until_written(self, timeout_s: float = 10.0) -> bool:
         """Wait until everything queued so far is handled by the writer (tests, tools)."""

@@ -17,7 +17,7 @@
     stop_button: -1
     expected_trigger_rate_hz: 30.0
     trigger_rate_tolerance: 0.1           # warn when the rising-edge rate is off by more than 10 %
-    frame_trigger_max_latency_s: 0.1      # trigger edge (packet stamp) -> RGB frame stamp
+    frame_latency_s: 0.025                # rising edge (packet stamp) -> RGB frame stamp, nominal; then measured
     quiet_timeout_s: 1.0
     status_rate_hz: 1.0
     discovery_period_s: 0.5

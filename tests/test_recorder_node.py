@@ -1,0 +1,391 @@
+"""enavi-recorder in-process: real publishers, the real node, real bags read back with rosbags."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+pytestmark = pytest.mark.ros
+pytest.importorskip("rclpy")
+
+from rosbags.rosbag2 import Reader  # noqa: E402
+
+from enavi_msgs_py import typestore  # noqa: E402
+from enavi_recorder.episode import SIDECAR_NAME  # noqa: E402
+from enavi_recorder.synthetic import StreamSpec, synthetic_messages  # noqa: E402
+from enavi_sync.evt3 import Evt3Decoder  # noqa: E402
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+TOPICS = {
+    "events": "/event_camera/events",
+    "image": "/image_raw",
+    "camera_info": "/camera_info",
+    "odom": "/odom",
+    "commands": "/commands/velocity",
+    "joy": "/joy",
+}
+SENSORS = ("events", "image", "camera_info")
+TRIGGERS = "/enavi_recorder/triggers"
+
+
+def _sensor_qos() -> Any:
+    from rclpy.qos import qos_profile_sensor_data
+
+    return qos_profile_sensor_data
+
+
+def _reliable_qos() -> Any:
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Harness:
+    """Publishers for the robot topics, a recorder, and ways to drive both."""
+
+    def __init__(self, ros_context: Any, ros_executor: Any, make_node: Callable[..., Any], spin: Any) -> None:
+        self.context, self.executor, self.spin = ros_context, ros_executor, spin
+        self.node = make_node("robot_drivers")
+        self.publishers: dict[str, Any] = {}
+        self.published: dict[str, int] = {}
+        self.recorders: list[Any] = []
+
+    def publishers_for(self, items: list[tuple[int, str, Any]]) -> None:
+        for _, role, message in items:
+            if role not in self.publishers:
+                self.publisher(role, type(message))
+
+    def publisher(self, role: str, message_type: type, topic: str | None = None) -> Any:
+        if role not in self.publishers:
+            qos = _sensor_qos() if role in SENSORS else _reliable_qos()
+            self.publishers[role] = self.node.create_publisher(message_type, topic or TOPICS[role], qos)
+        return self.publishers[role]
+
+    def recorder(self, output: Path, **parameters: Any) -> Any:
+        from rclpy.parameter import Parameter
+
+        from enavi_recorder.node import RecorderNode
+
+        values = {"output_folder": str(output), "min_disk_free_mb": 1.0, "fsync": False, **parameters}
+        node = RecorderNode(
+            context=self.context,
+            parameter_overrides=[Parameter(name, value=value) for name, value in values.items()],
+        )
+        self.executor.add_node(node)
+        self.recorders.append(node)
+        return node
+
+    def wait_subscribed(self, recorder: Any, roles: set[str]) -> None:
+        assert self.spin(lambda: roles <= set(recorder._subscribed), timeout_s=10.0), recorder._subscribed
+
+    def publish(self, recorder: Any, items: list[tuple[int, str, Any]]) -> dict[str, list[bytes]]:
+        """Publish serialized messages one by one; wait until the recorder has each."""
+        from rclpy.serialization import serialize_message
+
+        sent: dict[str, list[bytes]] = {}
+        for _, role, message in items:
+            data = message if isinstance(message, bytes) else serialize_message(message)
+            self.publisher(role, type(message)).publish(data)
+            sent.setdefault(role, []).append(data)
+            count = self.published[role] = self.published.get(role, 0) + 1
+            assert self.spin(lambda r=role, n=count: recorder._health._topics[r].received >= n, timeout_s=5.0)
+        return sent
+
+    def call(self, service: str) -> Any:
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, service)
+        assert self.spin(client.service_is_ready, timeout_s=5.0)
+        future = client.call_async(Trigger.Request())
+        assert self.spin(future.done, timeout_s=5.0)
+        self.node.destroy_client(client)
+        return future.result()
+
+    def close(self) -> None:
+        for recorder in self.recorders:
+            self.executor.remove_node(recorder)
+            recorder.destroy_node()
+
+
+@pytest.fixture
+def harness(
+    ros_context: Any, ros_executor: Any, make_node: Callable[..., Any], spin: Any
+) -> Iterator[Harness]:
+    harness = Harness(ros_context, ros_executor, make_node, spin)
+    try:
+        yield harness
+    finally:
+        harness.close()
+
+
+def _bag_messages(folder: Path) -> dict[str, list[bytes]]:
+    messages: dict[str, list[bytes]] = {}
+    with Reader(folder) as reader:
+        for connection, _, data in reader.messages():
+            messages.setdefault(connection.topic, []).append(bytes(data))
+    return messages
+
+
+def _sidecar(folder: Path) -> dict[str, Any]:
+    return yaml.safe_load((folder / SIDECAR_NAME).read_text())
+
+
+def _stop_and_flush(harness: Harness, recorder: Any) -> Path:
+    response = harness.call("/enavi_recorder/stop_episode")
+    assert response.success, response.message
+    folder = recorder.episode_folder
+    assert recorder.wait_until_written(20.0)
+    return folder
+
+
+def test_recorder_writes_every_message_byte_identical_and_publishes_the_stream_triggers(
+    harness: Harness, tmp_path: Path
+) -> None:
+    from enavi_msgs.msg import RecorderStatus, TriggerEvent
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    spec = StreamSpec(duration_s=1.5, dropped_frames=(7, 30), t0_host_ns=time.time_ns())
+    messages = synthetic_messages(spec)
+    harness.publishers_for(messages)
+    recorder = harness.recorder(tmp_path, **{"episode.map": "office_a", "episode.operator": "ana"})
+    harness.wait_subscribed(recorder, set(TOPICS))
+    triggers: list[Any] = []
+    harness.node.create_subscription(TriggerEvent, TRIGGERS, triggers.append, _reliable_qos())
+    statuses: list[Any] = []
+    latched = QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    )
+    harness.node.create_subscription(RecorderStatus, "/enavi_recorder/status", statuses.append, latched)
+
+    response = harness.call("/enavi_recorder/start_episode")
+    assert response.success and "office_a-P1-S1-normal-000" in response.message
+    sent = harness.publish(recorder, messages)
+    folder = _stop_and_flush(harness, recorder)
+
+    recorded = _bag_messages(folder)
+    for role, topic in TOPICS.items():
+        assert recorded[topic] == sent[role], f"{topic}: bag differs from what was published"
+
+    # The trigger topic carries exactly the edges in the stream, in order.
+    decoder = Evt3Decoder(spec.event_width, spec.event_height)
+    store = typestore()
+    expected = []
+    for data in sent["events"]:
+        packet = store.deserialize_cdr(data, "event_camera_msgs/msg/EventPacket")
+        _, edges = decoder.feed(packet.events)
+        expected += [(int(t), bool(v), packet.seq) for t, v in zip(edges["t"], edges["value"], strict=True)]
+    assert len(expected) == 2 * 45  # 30 Hz, 50 % duty, 1.5 s
+    assert harness.spin(lambda: len(triggers) == len(expected), timeout_s=5.0)
+    assert [(m.sensor_time_us, m.rising, m.packet_seq) for m in triggers] == expected
+    in_bag = [store.deserialize_cdr(data, "enavi_msgs/msg/TriggerEvent") for data in recorded[TRIGGERS]]
+    assert [(m.sensor_time_us, m.rising, m.packet_seq) for m in in_bag] == expected
+
+    sidecar = _sidecar(folder)
+    assert sidecar["status"] == "complete" and sidecar["episode"] == folder.name
+    assert (sidecar["map"], sidecar["operator"], sidecar["source"]) == ("office_a", "ana", "enavi-recorder")
+    assert sidecar["event_sensor"] == {"width": 640, "height": 360}
+    assert sidecar["rgb_sensor"] == {"width": 64, "height": 48, "encoding": "rgb8"}
+    assert sidecar["topics"]["events"] == "/event_camera/events"
+    health = sidecar["recording_health"]
+    assert health["trigger_edges_rising"] == 45 and health["event_packet_seq_gaps"] == 0
+    assert health["frames_without_trigger"] == 0
+    # The two dropped frames: their edges are judged once the stream has moved past them.
+    assert health["triggers_without_frame"] == 2
+
+    # Offered QoS recorded as the publishers offered it.
+    with Reader(folder) as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles[0].reliability.name for c in reader.connections}  # type: ignore[union-attr]
+    assert qos["/event_camera/events"] == "BEST_EFFORT" and qos["/odom"] == "RELIABLE"
+
+    def events_counted() -> bool:
+        counts = {topic.name: topic.message_count for topic in statuses[-1].topics} if statuses else {}
+        return counts.get("/event_camera/events") == len(sent["events"])
+
+    assert harness.spin(events_counted, timeout_s=3.0)
+    status = statuses[-1]
+    assert status.triggers_without_frame == 2 and status.episode_name == folder.name
+
+
+def test_services_refuse_what_makes_no_sense(harness: Harness, tmp_path: Path) -> None:
+    recorder = harness.recorder(tmp_path)
+    response = harness.call("/enavi_recorder/stop_episode")
+    assert not response.success and response.message == "not recording"
+    assert harness.call("/enavi_recorder/start_episode").success
+    response = harness.call("/enavi_recorder/start_episode")
+    assert not response.success and response.message.startswith("already recording lab-P1-S1-normal-000")
+    assert harness.call("/enavi_recorder/stop_episode").success
+    assert harness.call("/enavi_recorder/start_episode").success
+    assert recorder.episode_folder.name == "lab-P1-S1-normal-001"  # never overwrites
+
+
+def test_joystick_buttons_start_and_stop_episodes_on_the_press_edge(harness: Harness, tmp_path: Path) -> None:
+    from sensor_msgs.msg import Joy
+
+    recorder = harness.recorder(tmp_path, start_button=7, stop_button=6)
+    harness.publisher("joy", Joy)
+    harness.wait_subscribed(recorder, {"joy"})
+
+    def joy(*pressed: int) -> tuple[int, str, Any]:
+        message = Joy()
+        message.buttons = [1 if index in pressed else 0 for index in range(11)]
+        return (0, "joy", message)
+
+    harness.publish(recorder, [joy(), joy(7)])
+    assert recorder.recording
+    first = recorder.episode_folder
+    harness.publish(recorder, [joy(7), joy(7), joy()])  # held: no second start
+    assert recorder.episode_folder == first
+    harness.publish(recorder, [joy(6)])
+    assert not recorder.recording
+    harness.publish(recorder, [joy(), joy(7), joy(), joy(6)])
+    assert recorder.wait_until_written(10.0)
+    episodes = sorted(path.name for path in tmp_path.iterdir())
+    assert episodes == ["lab-P1-S1-normal-000", "lab-P1-S1-normal-001"]
+    # Each bag holds the Joy messages after its start press, up to and including its stop press.
+    assert [len(_bag_messages(tmp_path / name)["/joy"]) for name in episodes] == [4, 2]
+
+
+def test_a_topic_of_the_wrong_type_is_reported_and_the_others_recorded(
+    harness: Harness, tmp_path: Path
+) -> None:
+    from std_msgs.msg import String
+
+    spec = StreamSpec(duration_s=0.3, t0_host_ns=time.time_ns())
+    messages = [item for item in synthetic_messages(spec) if item[1] != "odom"]
+    harness.publishers_for(messages)
+    wrong = harness.publisher("odom", String)
+    recorder = harness.recorder(tmp_path, status_rate_hz=10.0)
+    harness.wait_subscribed(recorder, set(TOPICS) - {"odom"})
+    assert harness.call("/enavi_recorder/start_episode").success
+    sent = harness.publish(recorder, messages)
+    wrong.publish(String(data="not odometry"))
+    folder = _stop_and_flush(harness, recorder)
+    recorded = _bag_messages(folder)
+    assert "/odom" not in recorded
+    for role in set(TOPICS) - {"odom"}:
+        assert recorded[TOPICS[role]] == sent[role]
+    report = recorder._health.report(
+        now_s=time.monotonic(), written_messages={}, written_bytes={}, dropped={}, disk_free_bytes=10**12
+    )
+    assert (
+        "topic:/odom",
+        "/odom has type std_msgs/msg/String, expected nav_msgs/msg/Odometry: not recorded",
+    ) in report.warnings
+
+
+def test_corrupt_event_packets_are_counted_recorded_and_do_not_stop_the_rest(
+    harness: Harness, tmp_path: Path
+) -> None:
+    from event_camera_msgs.msg import EventPacket
+
+    spec = StreamSpec(duration_s=0.5, t0_host_ns=time.time_ns())
+    messages = synthetic_messages(spec)
+    harness.publishers_for(messages)
+    recorder = harness.recorder(tmp_path)
+    harness.wait_subscribed(recorder, set(TOPICS))
+    assert harness.call("/enavi_recorder/start_episode").success
+    wrong_encoding = EventPacket(encoding="mono8", seq=10_000, events=b"\x00" * 64)
+    # Cut through the CDR after the header: a message no EventPacket parser can read.
+    from rclpy.serialization import serialize_message
+
+    truncated = serialize_message(EventPacket(encoding="evt3", seq=10_001, events=b"\x01" * 64))[:30]
+    half = len(messages) // 2
+    items = [*messages[:half], (0, "events", wrong_encoding), (0, "events", truncated), *messages[half:]]
+    sent = harness.publish(recorder, items)
+    folder = _stop_and_flush(harness, recorder)
+    recorded = _bag_messages(folder)
+    for role, topic in TOPICS.items():
+        assert recorded[topic] == sent[role]  # the corrupt packets too: recorded as received
+    assert recorder._health.corrupt_packets == 2
+    assert "EventPacket: truncated" in recorder._health.last_corrupt_reason
+    assert _sidecar(folder)["recording_health"]["corrupt_event_packets"] == 2
+
+
+def test_start_is_refused_below_the_disk_free_threshold(harness: Harness, tmp_path: Path) -> None:
+    harness.recorder(tmp_path / "out", min_disk_free_mb=1e9)  # a petabyte
+    response = harness.call("/enavi_recorder/start_episode")
+    assert not response.success
+    assert "MB free" in response.message and "below min_disk_free_mb=1e+09" in response.message
+    assert not (tmp_path / "out").exists()
+
+
+def test_episodes_split_automatically_and_lose_nothing_at_the_split(harness: Harness, tmp_path: Path) -> None:
+    from nav_msgs.msg import Odometry
+
+    recorder = harness.recorder(tmp_path, max_episode_duration_s=0.4, flush_interval_s=0.1, auto_start=True)
+    harness.publisher("odom", Odometry)
+    harness.wait_subscribed(recorder, {"odom"})
+    sent: list[bytes] = []
+    deadline = time.monotonic() + 1.5
+    count = 0
+    while time.monotonic() < deadline:
+        message = Odometry()
+        message.pose.pose.position.x = float(count)
+        count += 1
+        sent += harness.publish(recorder, [(0, "odom", message)])["odom"]
+        harness.spin(lambda: False, timeout_s=0.01)
+    recorder.stop_episode()
+    assert recorder.wait_until_written(10.0)
+    episodes = sorted(path for path in tmp_path.iterdir())
+    assert len(episodes) >= 3
+    assert [_sidecar(path)["status"] for path in episodes] == ["complete"] * len(episodes)
+    assert "split after max_episode_duration_s=0.4" in _sidecar(episodes[0])["status_reason"]
+    recorded = [data for path in episodes for data in _bag_messages(path).get("/odom", [])]
+    assert recorded == sent
+
+
+def test_missing_trigger_line_tells_the_operator_what_to_set(harness: Harness, tmp_path: Path) -> None:
+    spec = StreamSpec(duration_s=1.2, trigger_rate_hz=0.0, t0_host_ns=time.time_ns())
+    messages = [item for item in synthetic_messages(spec) if item[1] in ("events", "image")]
+    recorder = harness.recorder(tmp_path, status_rate_hz=20.0, warning_throttle_s=100.0)
+    harness.publishers_for(messages)
+    harness.wait_subscribed(recorder, {"events", "image"})
+    start = time.monotonic()
+    for t_ns, role, message in messages:  # in real time: the warning needs a second without edges
+        while time.monotonic() - start < (t_ns - spec.t0_host_ns) * 1e-9:
+            harness.spin(lambda: False, timeout_s=0.002)
+        harness.publish(recorder, [(t_ns, role, message)])
+    report = recorder._health.report(
+        now_s=time.monotonic(), written_messages={}, written_bytes={}, dropped={}, disk_free_bytes=10**12
+    )
+    warning = dict(report.warnings)["trigger_missing"]
+    assert "set the event camera driver's trigger_in_mode to external" in warning
+    assert recorder._health.rising == 0
+
+
+def test_params_file_loads_and_every_key_is_declared(harness: Harness, tmp_path: Path) -> None:
+    from enavi_recorder.node import RecorderNode
+
+    params_file = REPO_ROOT / "params" / "recorder.yaml"
+    node = RecorderNode(
+        context=harness.context,
+        cli_args=["--ros-args", "--params-file", str(params_file), "-p", f"output_folder:={tmp_path}"],
+    )
+    try:
+        keys = yaml.safe_load(params_file.read_text())["/**"]["ros__parameters"]
+
+        def flatten(tree: dict[str, Any], prefix: str = "") -> list[str]:
+            names = []
+            for key, value in tree.items():
+                names += flatten(value, f"{prefix}{key}.") if isinstance(value, dict) else [prefix + key]
+            return names
+
+        undeclared = [name for name in flatten(keys) if not node.has_parameter(name)]
+        assert undeclared == []
+        assert node.config.storage == "mcap" and node.config.flush_interval_s == 1.0
+    finally:
+        node.destroy_node()
+
+
+def test_a_bad_parameter_is_refused_with_its_name(harness: Harness, tmp_path: Path) -> None:
+    from enavi_recorder.errors import RecorderError
+
+    with pytest.raises(RecorderError, match="storage='tape'"):
+        harness.recorder(tmp_path, storage="tape")
+    with pytest.raises(RecorderError, match=r"episode\.lighting='dusk'"):
+        harness.recorder(tmp_path, **{"episode.lighting": "dusk"})
