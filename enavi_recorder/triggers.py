@@ -68,7 +68,7 @@ class TriggerScanner:
         Args:
             packet: the next EVT3 packet of the stream.
         """
-        _, triggers = self._decoder.feed(packet.events)
+        triggers = self._decoder.scan_triggers(packet.events)
         if triggers.size == 0:
             return []
         times = triggers["t"].astype(np.int64).tolist()
