@@ -45,6 +45,7 @@ from rcl_interfaces.msg import (
     ParameterType,
 )
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
@@ -727,7 +728,11 @@ class RecorderNode(Node):
 @command("enavi-recorder")
 def main(args: list[str] | None = None) -> int:
     """Run the recorder node until shutdown (Ctrl-C or SIGTERM end the episode cleanly)."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except _rclpy.RCLError as error:  # e.g. a malformed --ros-args parameter
+        msg = f"bad ROS arguments: {str(error).split(', at ')[0]}"
+        raise RecorderError(msg) from None
     node: RecorderNode | None = None
     try:
         node = RecorderNode()

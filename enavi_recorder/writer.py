@@ -237,7 +237,12 @@ class EpisodeWriter:
             reason: ``status_reason`` for the sidecar.
             health: the stream-health summary to store in the sidecar.
         """
-        self._control(_End(status, reason, dict(health or {})))
+        with self._condition:
+            producer = {
+                "messages_dropped_queue_full": sum(self._dropped.values()),
+                "peak_queue_bytes": self._peak_queued_bytes,
+            }
+        self._control(_End(status, reason, {**(health or {}), **producer}))
 
     def update_sidecar(self, **fields: Any) -> None:
         """Set sidecar fields of the open episode (``event_sensor``, ``rgb_sensor``, ``health``)."""
@@ -413,7 +418,13 @@ class EpisodeWriter:
                 self._break(f"closing the bag failed: {_describe(error)}")
         if sidecar is not None:
             sidecar.duration_s = self._clock_s() - self._episode_started_s
-            sidecar.health = item.health
+            sidecar.health = {
+                **item.health,
+                "messages_written": sum(self._stats.written_messages.values()),
+                "bytes_written": sum(self._stats.written_bytes.values()),
+                "messages_discarded_after_error": sum(self._stats.discarded.values()),
+                "segments": self._stats.segments if bag is None else bag.segment_count,
+            }
             if self._stats.broken_reason:
                 sidecar.status, sidecar.status_reason = STATUS_BROKEN, self._stats.broken_reason
             else:

@@ -81,7 +81,10 @@ class Harness:
         return node
 
     def wait_subscribed(self, recorder: Any, roles: set[str]) -> None:
+        """Wait until the recorder subscribed to ``roles`` and our publishers matched it."""
         assert self.spin(lambda: roles <= set(recorder._subscribed), timeout_s=10.0), recorder._subscribed
+        publishers = [self.publishers[role] for role in roles if role in self.publishers]
+        assert self.spin(lambda: all(p.get_subscription_count() > 0 for p in publishers), timeout_s=10.0)
 
     def publish(self, recorder: Any, items: list[tuple[int, str, Any]]) -> dict[str, list[bytes]]:
         """Publish serialized messages one by one; wait until the recorder has each."""
