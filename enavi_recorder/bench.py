@@ -37,14 +37,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rclpy
 import yaml
+from event_camera_msgs.msg import EventPacket
+from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.utilities import try_shutdown
+from rosbags.rosbag2 import Reader
+from sensor_msgs.msg import CameraInfo, Image
 
+from enavi_recorder.cdr import parse_event_packet
+from enavi_recorder.synthetic import synthetic_cd_events
 from enavi_sync.cli import EnaviError, command
+from enavi_sync.evt3 import TRIGGER_DTYPE, Evt3Encoder
 
 __all__ = ["main"]
 
 _LOOP_US = 4096 * 1000  # a multiple of 2^12 µs: looping only changes TIME_HIGH payloads
 _RISING_PER_LOOP = 123
+_FRAME_LATENCY_S = 0.020
 _TOPICS = {
     "events": "/event_camera/events",
     "image": "/image_raw",
@@ -60,9 +71,6 @@ class _Loop:
 
 
 def _event_loop(events_per_s: float, seed: int) -> _Loop:
-    from enavi_recorder.synthetic import synthetic_cd_events
-    from enavi_sync.evt3 import TRIGGER_DTYPE, Evt3Encoder
-
     rng = np.random.default_rng(seed)
     encoder = Evt3Encoder()
     period_us = _LOOP_US / _RISING_PER_LOOP
@@ -83,95 +91,105 @@ def _event_loop(events_per_s: float, seed: int) -> _Loop:
     return _Loop(packets, positions)
 
 
-def _publish(arguments: argparse.Namespace) -> int:
-    """The drivers process: prepare, wait for the recorder, publish, report counts as JSON."""
-    import rclpy
-    from event_camera_msgs.msg import EventPacket
-    from nav_msgs.msg import Odometry
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import CameraInfo, Image
+class _Drivers:
+    """The drivers process's publishers and their schedule."""
 
-    loop = _event_loop(arguments.events_per_s, seed=1)
-    rclpy.init()
-    node = rclpy.create_node("enavi_bench_drivers")
-    best_effort = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
-    image_qos = QoSProfile(
-        depth=10,
-        reliability=ReliabilityPolicy.RELIABLE
-        if arguments.image_qos == "reliable"
-        else ReliabilityPolicy.BEST_EFFORT,
-    )
-    publishers = {
-        "events": node.create_publisher(EventPacket, _TOPICS["events"], best_effort),
-        "image": node.create_publisher(Image, _TOPICS["image"], image_qos),
-        "camera_info": node.create_publisher(CameraInfo, _TOPICS["camera_info"], image_qos),
-        "odom": node.create_publisher(Odometry, _TOPICS["odom"], QoSProfile(depth=50)),
-    }
-    deadline = time.monotonic() + 120
-    while any(p.get_subscription_count() == 0 for p in publishers.values()):
-        if time.monotonic() > deadline:
-            print("drivers: the recorder did not subscribe within 120 s", file=sys.stderr)
-            return 1
-        time.sleep(0.05)
-    time.sleep(1.0)
+    def __init__(self, arguments: argparse.Namespace, node: Any) -> None:
+        self.arguments = arguments
+        self.loop = _event_loop(arguments.events_per_s, seed=1)
+        best_effort = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+        reliability = (
+            ReliabilityPolicy.RELIABLE if arguments.image_qos == "reliable" else ReliabilityPolicy.BEST_EFFORT
+        )
+        image_qos = QoSProfile(depth=10, reliability=reliability)
+        self.publishers = {
+            "events": node.create_publisher(EventPacket, _TOPICS["events"], best_effort),
+            "image": node.create_publisher(Image, _TOPICS["image"], image_qos),
+            "camera_info": node.create_publisher(CameraInfo, _TOPICS["camera_info"], image_qos),
+            "odom": node.create_publisher(Odometry, _TOPICS["odom"], QoSProfile(depth=50)),
+        }
+        self.image = Image(height=1024, width=1280, encoding="rgb8", step=3 * 1280)
+        self.image.data = np.random.default_rng(2).integers(0, 256, 3 * 1280 * 1024, dtype=np.uint8).tobytes()
+        self.info = CameraInfo(height=1024, width=1280, distortion_model="plumb_bob")
+        self.packet = EventPacket(width=1280, height=720, encoding="evt3", time_base=0)
+        self.odom = Odometry()
+        self.counts = dict.fromkeys(self.publishers, 0)
 
-    image = Image(height=1024, width=1280, encoding="rgb8", step=3 * 1280)
-    image.data = np.random.default_rng(2).integers(0, 256, 3 * 1280 * 1024, dtype=np.uint8).tobytes()
-    info = CameraInfo(height=1024, width=1280, distortion_model="plumb_bob")
-    packet = EventPacket(width=1280, height=720, encoding="evt3", time_base=0)
-    odom = Odometry()
-    counts = dict.fromkeys(publishers, 0)
-    print("publishing", flush=True)
-    start_cpu = time.process_time()
-    start = time.monotonic()
-    t0_ns = time.time_ns()
-    schedule = {"events": 1e-3, "image": 1 / 30, "odom": 1 / 50}
-    next_due = dict.fromkeys(schedule, 0.0)
-    late_s = 0.0
-    while True:
-        now = time.monotonic() - start
-        if now >= arguments.duration_s:
-            break
-        role = min(next_due, key=next_due.__getitem__)
-        due = next_due[role]
-        if due > now:
-            time.sleep(due - now)
-        else:
-            late_s = max(late_s, now - due)
-        stamp_ns = t0_ns + int(due * 1e9)
+    def wait_for_recorder(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while any(p.get_subscription_count() == 0 for p in self.publishers.values()):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+        time.sleep(1.0)
+        return True
+
+    def publish(self, role: str, stamp_ns: int) -> None:
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         if role == "events":
-            k = counts["events"]
-            words = loop.packets[k % len(loop.packets)].copy()
-            positions = loop.time_high_positions[k % len(loop.packets)]
-            shift = (k // len(loop.packets)) * (_LOOP_US >> 12)
+            k = self.counts["events"]
+            packets = self.loop.packets
+            words = packets[k % len(packets)].copy()
+            positions = self.loop.time_high_positions[k % len(packets)]
+            shift = (k // len(packets)) * (_LOOP_US >> 12)
             words[positions] = 0x8000 | ((words[positions] & 0xFFF) + shift) & 0xFFF
-            packet.header.stamp.sec, packet.header.stamp.nanosec = sec, nanosec
-            packet.seq = k
-            packet.events = words.tobytes()
-            publishers["events"].publish(packet)
+            self.packet.header.stamp.sec, self.packet.header.stamp.nanosec = sec, nanosec
+            self.packet.seq = k
+            self.packet.events = words.tobytes()
+            self.publishers["events"].publish(self.packet)
         elif role == "image":
-            image.header.stamp.sec, image.header.stamp.nanosec = sec, nanosec
-            info.header.stamp = image.header.stamp
-            publishers["image"].publish(image)
-            publishers["camera_info"].publish(info)
-            counts["camera_info"] += 1
+            self.image.header.stamp.sec, self.image.header.stamp.nanosec = sec, nanosec
+            self.info.header.stamp = self.image.header.stamp
+            self.publishers["image"].publish(self.image)
+            self.publishers["camera_info"].publish(self.info)
+            self.counts["camera_info"] += 1
         else:
-            odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nanosec
-            publishers["odom"].publish(odom)
-        counts[role] += 1
-        next_due[role] = due + schedule[role]
-    wall_s = time.monotonic() - start
-    result = {
-        "published": counts,
-        "wall_s": wall_s,
-        "cpu_s": time.process_time() - start_cpu,
-        "max_late_s": late_s,
-        "event_bytes_per_s": sum(p.size * 2 for p in loop.packets) / (_LOOP_US * 1e-6),
-    }
-    time.sleep(1.0)  # let reliable messages be acknowledged
-    node.destroy_node()
-    rclpy.try_shutdown()
+            self.odom.header.stamp.sec, self.odom.header.stamp.nanosec = sec, nanosec
+            self.publishers["odom"].publish(self.odom)
+        self.counts[role] += 1
+
+    def run(self) -> dict[str, Any]:
+        """Publish for ``duration_s`` on the robot's schedule; return what was published."""
+        start_cpu = time.process_time()
+        start = time.monotonic()
+        t0_ns = time.time_ns()
+        # Frames follow the trigger in the stream (30.03 Hz), arriving 20 ms after their edge.
+        schedule = {"events": 1e-3, "image": _LOOP_US * 1e-6 / _RISING_PER_LOOP, "odom": 1 / 50}
+        next_due = {"events": 0.0, "image": _FRAME_LATENCY_S, "odom": 0.0}
+        late_s = 0.0
+        while (now := time.monotonic() - start) < self.arguments.duration_s:
+            role = min(next_due, key=next_due.__getitem__)
+            due = next_due[role]
+            if due > now:
+                time.sleep(due - now)
+            late_s = max(late_s, now - due)
+            self.publish(role, t0_ns + int(due * 1e9))
+            next_due[role] = due + schedule[role]
+        wall_s = time.monotonic() - start
+        return {
+            "published": self.counts,
+            "wall_s": wall_s,
+            "cpu_s": time.process_time() - start_cpu,
+            "max_late_s": late_s,
+            "event_bytes_per_s": sum(p.size * 2 for p in self.loop.packets) / (_LOOP_US * 1e-6),
+        }
+
+
+def _publish(arguments: argparse.Namespace) -> int:
+    """The drivers process: prepare, wait for the recorder, publish, report counts as JSON."""
+    rclpy.init()
+    node = rclpy.create_node("enavi_bench_drivers")
+    try:
+        drivers = _Drivers(arguments, node)
+        if not drivers.wait_for_recorder(120.0):
+            print("drivers: the recorder did not subscribe within 120 s", file=sys.stderr)
+            return 1
+        print("publishing", flush=True)
+        result = drivers.run()
+        time.sleep(1.0)  # let reliable messages be acknowledged
+    finally:
+        node.destroy_node()
+        try_shutdown()
     print(json.dumps(result))
     return 0
 
@@ -196,10 +214,6 @@ def _cpu_model() -> str:
 
 
 def _check_bag(folder: Path) -> tuple[dict[str, int], int, float]:
-    from rosbags.rosbag2 import Reader
-
-    from enavi_recorder.cdr import parse_event_packet
-
     counts: dict[str, int] = {}
     seqs: list[int] = []
     size = sum(path.stat().st_size for path in folder.iterdir() if path.is_file())
@@ -221,6 +235,8 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
+    if arguments.fastdds_profile:
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(Path(arguments.fastdds_profile).resolve())
     recorder_env = dict(env)
     if arguments.glibc_tunables:
         recorder_env["GLIBC_TUNABLES"] = arguments.glibc_tunables
@@ -282,6 +298,7 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
         "fsync": arguments.fsync,
         "image_qos": arguments.image_qos,
         "glibc_tunables": arguments.glibc_tunables or "",
+        "fastdds_profile": arguments.fastdds_profile or "",
         "published": published,
         "recorded": {role: counts.get(topic, 0) for role, topic in _TOPICS.items()},
         "lost": {role: published[role] - counts.get(topic, 0) for role, topic in _TOPICS.items()},
@@ -313,6 +330,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     parser.add_argument("--fsync", action=argparse.BooleanOptionalAction, default=False)
     parser.add_argument("--queue-mb", type=float, default=512.0, help="writer_queue_max_mb")
+    parser.add_argument(
+        "--fastdds-profile", default="", help="FASTRTPS_DEFAULT_PROFILES_FILE for both processes"
+    )
     parser.add_argument("--glibc-tunables", default="", help="GLIBC_TUNABLES for the recorder process")
     parser.add_argument("--out", default="", help="work folder (default: a new temporary folder)")
     parser.add_argument("--keep", action="store_true", help="keep the recorded bag")

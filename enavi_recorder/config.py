@@ -180,7 +180,9 @@ class RecorderConfig:
         topics: role -> topic name (empty: role not recorded).
         types: role -> expected message type.
         extra_topics: further topics, ``/name`` or ``/name:pkg/msg/Type``.
-        subscription_depth: KeepLast depth of every subscription.
+        subscription_depth: KeepLast depth of every subscription but the events'.
+        events_subscription_depth: KeepLast depth of the EventPacket subscription (1 kHz: 1000
+            packets are one second the executor may fall behind without losing any).
         start_button: ``/joy`` button index that starts an episode (-1: none).
         stop_button: ``/joy`` button index that stops the episode (-1: none).
         expected_trigger_rate_hz: the camera trigger's rate (30 Hz on the robot).
@@ -211,6 +213,7 @@ class RecorderConfig:
     )
     extra_topics: tuple[str, ...] = ()
     subscription_depth: int = 100
+    events_subscription_depth: int = 1000
     start_button: int = -1
     stop_button: int = -1
     expected_trigger_rate_hz: float = 30.0
@@ -240,12 +243,9 @@ class RecorderConfig:
         ):
             value = getattr(self, name)
             _require(math.isfinite(value) and low <= value <= high, name, value, f"expected {low}..{high}")
-        _require(
-            1 <= self.subscription_depth <= 100000,
-            "subscription_depth",
-            self.subscription_depth,
-            "expected 1..100000",
-        )
+        for name in ("subscription_depth", "events_subscription_depth"):
+            value = getattr(self, name)
+            _require(1 <= value <= 100000, name, value, "expected 1..100000")
         for name in ("start_button", "stop_button"):
             _require(getattr(self, name) >= -1, name, getattr(self, name), "expected -1 (none) or >= 0")
         _require(

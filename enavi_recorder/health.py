@@ -69,6 +69,7 @@ class FrameTriggerMatcher:
         self._edges: list[int] = []
         self._frames: collections.deque[int] = collections.deque()
         self._delays_ns: collections.deque[int] = collections.deque(maxlen=16)
+        self._latency_ns = latency_ns
         self._edge_clock_ns = -(2**62)  # newest EventPacket stamp
         self._judged_frame_ns = -(2**62)  # newest judged frame stamp
         self.matched = 0
@@ -78,9 +79,7 @@ class FrameTriggerMatcher:
     @property
     def latency_ns(self) -> int:
         """The current edge-to-frame delay: the median of recent pairs, or the nominal one."""
-        if not self._delays_ns:
-            return self._nominal_latency_ns
-        return int(np.median(np.fromiter(self._delays_ns, np.int64)))
+        return self._latency_ns
 
     def reset_counts(self) -> None:
         """Zero the counters (pending items stay and are judged later)."""
@@ -112,10 +111,10 @@ class FrameTriggerMatcher:
         self._drop_old_edges()
 
     def _judge(self) -> None:
-        latency_ns = self.latency_ns
-        while self._frames and self._frames[0] - latency_ns + self._half_window_ns <= self._edge_clock_ns:
+        while (
+            self._frames and self._frames[0] - self._latency_ns + self._half_window_ns <= self._edge_clock_ns
+        ):
             self._judge_frame(self._frames.popleft())
-            latency_ns = self.latency_ns
         self._drop_old_edges()
 
     def _judge_frame(self, frame_ns: int) -> None:
@@ -131,6 +130,7 @@ class FrameTriggerMatcher:
             return
         edge_ns = self._edges.pop(best)
         self._delays_ns.append(frame_ns - edge_ns)
+        self._latency_ns = int(np.median(np.fromiter(self._delays_ns, np.int64)))
         self.matched += 1
 
     def _drop_old_edges(self) -> None:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import signal
 import time
 from functools import partial
 from pathlib import Path
@@ -44,11 +45,13 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     ParameterType,
 )
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import ok as rclpy_ok
 from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
@@ -87,6 +90,7 @@ STATUS_QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+_DRAIN_BATCH = 64  # messages taken per callback beyond the one the executor delivered
 
 
 def _float_range(low: float, high: float) -> list[FloatingPointRange]:
@@ -124,6 +128,11 @@ _PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {
     ),
     "auto_start": (False, "start an episode as soon as the node is up", {}),
     "extra_topics": ([], "further topics to record: /name or /name:pkg/msg/Type", {}),
+    "events_subscription_depth": (
+        1000,
+        "KeepLast depth of the EventPacket subscription",
+        {"integer_range": _int_range(1, 100000)},
+    ),
     "subscription_depth": (
         100,
         "KeepLast depth of every subscription",
@@ -454,7 +463,7 @@ class RecorderNode(Node):
             message_class,
             spec.topic,
             partial(self._on_message, spec.key),
-            self._subscription_profile(chosen.reliable, chosen.transient_local),
+            self._subscription_profile(spec.key, chosen.reliable, chosen.transient_local),
             raw=True,
         )
         self._subscribed[spec.key] = _Subscribed(spec, type_name, subscription, chosen.reliable)
@@ -465,10 +474,11 @@ class RecorderNode(Node):
             f"{', transient_local' if chosen.transient_local else ''}, {len(publishers)} publisher(s))"
         )
 
-    def _subscription_profile(self, reliable: bool, transient_local: bool) -> QoSProfile:
+    def _subscription_profile(self, key: str, reliable: bool, transient_local: bool) -> QoSProfile:
+        config = self.config
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
-            depth=self.config.subscription_depth,
+            depth=config.events_subscription_depth if key == EVENTS else config.subscription_depth,
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.TRANSIENT_LOCAL if transient_local else DurabilityPolicy.VOLATILE,
         )
@@ -490,7 +500,7 @@ class RecorderNode(Node):
                 _import_message_class(subscribed.type_name),
                 spec.topic,
                 partial(self._on_message, spec.key),
-                self._subscription_profile(reliable=False, transient_local=False),
+                self._subscription_profile(spec.key, reliable=False, transient_local=False),
                 raw=True,
             )
             subscribed.reliable = False
@@ -501,6 +511,21 @@ class RecorderNode(Node):
     # -- messages ---------------------------------------------------------------------------
 
     def _on_message(self, key: str, data: bytes, info: dict[str, Any]) -> None:
+        self._handle_message(key, data, info)
+        # Take what else is waiting on this subscription now: one executor wake-up per burst
+        # instead of one per message (the executor's per-callback cost dominates at 1 kHz).
+        subscribed = self._subscribed.get(key)
+        if subscribed is None:
+            return
+        subscription = subscribed.subscription
+        for _ in range(_DRAIN_BATCH):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is None:
+                return
+            self._handle_message(key, taken[0], taken[1])
+
+    def _handle_message(self, key: str, data: bytes, info: dict[str, Any]) -> None:
         now_s = time.monotonic()
         if self._use_sim_time:
             timestamp_ns = self.get_clock().now().nanoseconds
@@ -725,21 +750,38 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
+def _interrupt(_signal_number: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 @command("enavi-recorder")
 def main(args: list[str] | None = None) -> int:
-    """Run the recorder node until shutdown (Ctrl-C or SIGTERM end the episode cleanly)."""
+    """Run the recorder node until SIGINT or SIGTERM, which end the episode cleanly.
+
+    rclpy's own signal handler would shut the context down before the episode is closed (and
+    the closing messages could no longer reach ``/rosout``); here the signals raise
+    ``KeyboardInterrupt`` in the spinning thread, which spins in 0.1 s steps, and further
+    signals are ignored while the queue is written out and the bag closed.
+    """
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as error:  # e.g. a malformed --ros-args parameter
         msg = f"bad ROS arguments: {str(error).split(', at ')[0]}"
         raise RecorderError(msg) from None
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     node: RecorderNode | None = None
     try:
         node = RecorderNode()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy_ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         try_shutdown()

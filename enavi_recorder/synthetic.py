@@ -25,7 +25,8 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Joy
 
-from enavi_sync.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Encoder
+from enavi_recorder.triggers import trigger_edges_us
+from enavi_sync.evt3 import CD_DTYPE, Evt3Encoder
 
 __all__ = ["EventPacketData", "StreamSpec", "event_packets", "synthetic_cd_events", "synthetic_messages"]
 
@@ -118,21 +119,6 @@ def synthetic_cd_events(
     cd["x"] = np.repeat(first_x, runs) + offsets
     order = np.lexsort((cd["x"], cd["p"], cd["y"], cd["t"]))
     return cd[order]
-
-
-def trigger_edges_us(t0_us: int, t1_us: int, rate_hz: float) -> npt.NDArray[np.void]:
-    """The 50 %-duty trigger's edges in ``[t0_us, t1_us)``: rising at k/rate, falling half a period later."""
-    if rate_hz <= 0:
-        return np.empty(0, TRIGGER_DTYPE)
-    period_us = 1e6 / rate_hz
-    first = int(np.ceil(t0_us / (period_us / 2)))
-    last = int(np.ceil(t1_us / (period_us / 2)))
-    index = np.arange(first, last)
-    edges = np.empty(index.size, TRIGGER_DTYPE)
-    edges["t"] = np.round(index * period_us / 2).astype(np.int64)
-    edges["value"] = (index % 2 == 0).astype(np.uint8)
-    edges["id"] = 0
-    return edges[(edges["t"] >= t0_us) & (edges["t"] < t1_us)]
 
 
 def event_packets(spec: StreamSpec) -> list[EventPacketData]:

@@ -12,13 +12,14 @@ import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
-from enavi_sync.evt3 import Evt3Decoder
+from enavi_sync.evt3 import TRIGGER_DTYPE, Evt3Decoder, encode_evt3
 
 if TYPE_CHECKING:
     from enavi_recorder.cdr import EventPacketView
 
-__all__ = ["TriggerEdge", "TriggerScanner"]
+__all__ = ["TriggerEdge", "TriggerScanner", "trigger_edges_us"]
 
 _MAX_SENSOR_SIZE = 2048  # EVT 3.0 addresses are 11 bits; the scan keeps no CD events anyway
 
@@ -42,11 +43,28 @@ class TriggerEdge:
     packet_seq: int
 
 
+def trigger_edges_us(t0_us: int, t1_us: int, rate_hz: float) -> npt.NDArray[np.void]:
+    """A 50 %-duty trigger's edges in ``[t0_us, t1_us)``: rising at k/rate, falling half a period later."""
+    if rate_hz <= 0:
+        return np.empty(0, TRIGGER_DTYPE)
+    half_period_us = 0.5e6 / rate_hz
+    index = np.arange(int(np.ceil(t0_us / half_period_us)), int(np.ceil(t1_us / half_period_us)))
+    edges = np.empty(index.size, TRIGGER_DTYPE)
+    edges["t"] = np.round(index * half_period_us).astype(np.int64)
+    edges["value"] = (index % 2 == 0).astype(np.uint8)
+    edges["id"] = 0
+    return edges[(edges["t"] >= t0_us) & (edges["t"] < t1_us)]
+
+
 class TriggerScanner:
     """Scan consecutive EventPackets of one stream for trigger edges, keeping decoder state."""
 
     def __init__(self) -> None:
         self._decoder = Evt3Decoder(_MAX_SENSOR_SIZE, _MAX_SENSOR_SIZE)
+        # Load the compiled scan now: the first load takes a while, which at the first packet
+        # would stall the executor long enough for the subscription queue to overflow.
+        self._decoder.scan_triggers(encode_evt3(triggers=trigger_edges_us(0, 100_000, 30.0)))
+        self._decoder.reset()
 
     def reset(self) -> None:
         """Forget the stream (e.g. after the driver restarted: its seq went back)."""

@@ -11,6 +11,7 @@
     min_disk_free_mb: 2048.0              # refuse to start / end the episode below this
     auto_start: false
     subscription_depth: 100
+    events_subscription_depth: 1000       # 1 s of 1 kHz EventPackets the executor may fall behind
     # /joy buttons that start/stop episodes (-1: none). enavi-teleop's own episode buttons call
     # ~/start_episode and ~/stop_episode; set these only when enavi-teleop does not.
     start_button: -1
