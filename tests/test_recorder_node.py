@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
@@ -212,6 +213,78 @@ def test_recorder_writes_every_message_byte_identical_and_publishes_the_stream_t
     assert harness.spin(events_counted, timeout_s=3.0)
     status = statuses[-1]
     assert status.triggers_without_frame == 2 and status.episode_name == folder.name
+
+
+@pytest.fixture(scope="module")
+def sim_episode(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One small enavi-sim episode (1 s, with its dropped frames and packets)."""
+    from enavi_sim.cli import main as enavi_sim
+
+    out = tmp_path_factory.mktemp("sim")
+    arguments = ["--preset", "smoke", "--out", str(out), "--episodes", "1", "--duration-s", "1"]
+    arguments += ["--calibration", "0", "--event-size", "320x180", "--rgb-size", "160x128"]
+    assert enavi_sim(arguments) == 0
+    (episode,) = [path for path in out.iterdir() if path.is_dir()]
+    return episode
+
+
+def test_replayed_sim_episode_is_recorded_byte_identical_with_its_faults_reported(
+    harness: Harness, tmp_path: Path, sim_episode: Path
+) -> None:
+    from enavi_msgs.msg import TriggerEvent
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    store = typestore()
+    with Reader(sim_episode) as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}  # type: ignore[union-attr]
+        bag = [(c.topic, c.msgtype, bytes(data)) for c, _, data in reader.messages()]
+    role_of = {topic: role for role, topic in TOPICS.items()}
+    for topic, msgtype, _ in bag:
+        role = role_of[topic]
+        if role not in harness.publishers:
+            package, _, name = msgtype.split("/")
+            message_type = getattr(__import__(f"{package}.msg", fromlist=[name]), name)
+            reliable = qos[topic].reliability.name == "RELIABLE"
+            profile = QoSProfile(
+                depth=1000,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            )
+            harness.publishers[role] = harness.node.create_publisher(message_type, topic, profile)
+    recorder = harness.recorder(tmp_path)
+    harness.wait_subscribed(recorder, set(TOPICS))
+    triggers: list[Any] = []
+    harness.node.create_subscription(TriggerEvent, TRIGGERS, triggers.append, _reliable_qos())
+    assert harness.call("/enavi_recorder/start_episode").success
+    sent = harness.publish(recorder, [(0, role_of[topic], data) for topic, _, data in bag])
+    folder = _stop_and_flush(harness, recorder)
+
+    recorded = _bag_messages(folder)
+    for role, topic in TOPICS.items():
+        assert recorded[topic] == sent[role], topic
+
+    # What the sim put in the stream (and left out of it), as the recorder must report it.
+    decoder = Evt3Decoder(320, 180)
+    seqs, rising = [], []
+    for data in sent["events"]:
+        packet = store.deserialize_cdr(data, "event_camera_msgs/msg/EventPacket")
+        seqs.append(packet.seq)
+        _, edges = decoder.feed(packet.events)
+        rising += [int(t) for t, value in zip(edges["t"], edges["value"], strict=True) if value]
+    truth = np.load(sim_episode / "enavi_ground_truth.npz", allow_pickle=False)
+    exposures = set(truth["exposure_t_sensor_us"].tolist())
+    assert harness.spin(lambda: sum(m.rising for m in triggers) == len(rising), timeout_s=5.0)
+    assert [m.sensor_time_us for m in triggers if m.rising] == rising
+    health = _sidecar(folder)["recording_health"]
+    assert health["event_packet_seq_gaps"] == seqs[-1] - seqs[0] + 1 - len(seqs) > 0
+    assert health["trigger_edges_rising"] == len(rising)
+    assert health["triggers_without_frame"] == len(set(rising) - exposures) > 0  # the dropped frames
+    assert health["frames_without_trigger"] == len(exposures - set(rising))  # edges lost with packets
+
+    # Both writers write the same sidecar format.
+    ours, theirs = _sidecar(folder), _sidecar(sim_episode)
+    assert [key for key in ours if key in theirs] == list(theirs)
+    assert (theirs["source"], ours["source"]) == ("enavi-sim", "enavi-recorder")
+    assert ours["event_sensor"] == theirs["event_sensor"] and ours["rgb_sensor"] == theirs["rgb_sensor"]
 
 
 def test_services_refuse_what_makes_no_sense(harness: Harness, tmp_path: Path) -> None:
