@@ -28,6 +28,7 @@ closed and the sidecar written. After SIGKILL the bag folder holds every segment
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import importlib
 import signal
@@ -39,15 +40,12 @@ from typing import TYPE_CHECKING, Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from enavi_msgs.msg import RecorderStatus, TopicStatus, TriggerEvent
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
@@ -239,7 +237,7 @@ class RecorderNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self._declare_parameters()
-        values = {name: self.get_parameter(name).value for name in _PARAMETERS}
+        values = {name: self._parameter_value(name) for name in _PARAMETERS}
         self.config = RecorderConfig.from_parameters(values)
         self._episode_info()  # validate the episode description now, not at the first start
         config = self.config
@@ -257,6 +255,7 @@ class RecorderNode(Node):
             max_queue_bytes=int(config.writer_queue_max_mb * 1e6),
         )
         self._subscribed: dict[str, _Subscribed] = {}
+        self._latched: dict[str, collections.deque[tuple[int, bytes]]] = {}  # transient_local topics
         self._reported_problems: dict[str, str] = {}
         self._recording = False
         self._closed = False
@@ -298,10 +297,18 @@ class RecorderNode(Node):
         for name, (default, description, ranges) in _PARAMETERS.items():
             descriptor = ParameterDescriptor(description=description, read_only=True, **ranges)
             if isinstance(default, list):
-                descriptor.type = ParameterType.PARAMETER_STRING_ARRAY
-            self.declare_parameter(name, default, descriptor)
+                # An empty list has no ROS type of its own: declare the type, unset means [].
+                self.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
+            else:
+                self.declare_parameter(name, default, descriptor)
         for name, (default, description) in _EPISODE_PARAMETERS.items():
             self.declare_parameter(name, default, ParameterDescriptor(description=description))
+
+    def _parameter_value(self, name: str) -> Any:
+        try:
+            return self.get_parameter(name).value
+        except ParameterUninitializedException:
+            return _PARAMETERS[name][0]
 
     def _episode_info(self) -> EpisodeInfo:
         values = {name.split(".", 1)[1]: self.get_parameter(name).value for name in _EPISODE_PARAMETERS}
@@ -371,6 +378,10 @@ class RecorderNode(Node):
             sidecar.rgb_sensor = dict(self._rgb_sensor)
         self._health.reset_counts(time.monotonic())
         self._writer.begin_episode(folder, sidecar)
+        for key, cached in self._latched.items():
+            # Latched messages (/tf_static) arrive once, when we subscribe: every episode needs them.
+            for timestamp_ns, data in cached:
+                self._writer.submit(key, timestamp_ns, data)
         self._recording = True
         self._episode_name = name
         self._episode_folder = folder
@@ -467,6 +478,8 @@ class RecorderNode(Node):
             raw=True,
         )
         self._subscribed[spec.key] = _Subscribed(spec, type_name, subscription, chosen.reliable)
+        if chosen.transient_local:
+            self._latched[spec.key] = collections.deque(maxlen=self.config.subscription_depth)
         self._health.set_graph_type(spec.key, type_name)
         self._writer.add_topic(spec.key, spec.topic, type_name, offered)
         self.get_logger().info(
@@ -532,6 +545,8 @@ class RecorderNode(Node):
         else:
             timestamp_ns = int(info.get("received_timestamp") or time.time_ns())
         self._health.on_message(key, len(data), now_s)
+        if key in self._latched:
+            self._latched[key].append((timestamp_ns, data))
         if self._recording:
             self._split_if_due(now_s)
             self._writer.submit(key, timestamp_ns, data)

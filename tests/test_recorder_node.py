@@ -287,6 +287,27 @@ def test_replayed_sim_episode_is_recorded_byte_identical_with_its_faults_reporte
     assert ours["event_sensor"] == theirs["event_sensor"] and ours["rgb_sensor"] == theirs["rgb_sensor"]
 
 
+def test_latched_messages_are_in_every_episode(harness: Harness, tmp_path: Path) -> None:
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    latched = QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    )
+    publisher = harness.node.create_publisher(String, "/robot_description_version", latched)
+    publisher.publish(String(data="v7"))  # once, long before any episode (like /tf_static)
+    recorder = harness.recorder(tmp_path, extra_topics=["/robot_description_version:std_msgs/msg/String"])
+    assert harness.spin(lambda: recorder._health._topics["/robot_description_version"].received == 1)
+    for _ in range(2):
+        assert harness.call("/enavi_recorder/start_episode").success
+        assert harness.call("/enavi_recorder/stop_episode").success
+    assert recorder.wait_until_written(10.0)
+    store = typestore()
+    for folder in sorted(tmp_path.iterdir()):
+        (data,) = _bag_messages(folder)["/robot_description_version"]
+        assert store.deserialize_cdr(data, "std_msgs/msg/String").data == "v7"
+
+
 def test_services_refuse_what_makes_no_sense(harness: Harness, tmp_path: Path) -> None:
     recorder = harness.recorder(tmp_path)
     response = harness.call("/enavi_recorder/stop_episode")
