@@ -148,10 +148,41 @@ class EpisodeInfo:
             msg = f"episode.lighting={self.lighting!r}: expected one of {', '.join(LIGHTINGS)}"
             raise RecorderError(msg)
 
+    @classmethod
+    def from_parameters(cls, values: Mapping[str, Any]) -> EpisodeInfo:
+        """Build it from ROS parameter values (``map`` ... ``calibration``), types checked.
+
+        Raises:
+            RecorderError: a value of the wrong type or unfit for a folder name.
+        """
+        defaults = cls()
+        return cls(
+            **{
+                name: _coerce(f"episode.{name}", value, getattr(defaults, name))
+                for name, value in values.items()
+            }
+        )
+
     @property
     def name_prefix(self) -> str:
         """The episode folder name without its index, e.g. ``office_a-P1-S1-normal``."""
         return f"{self.map}-{self.path}-{self.subject}-{self.lighting}"
+
+
+def _coerce(name: str, value: object, default: object) -> Any:
+    """``value`` as the type of ``default`` (an integer is a fine float); refuse anything else."""
+    accepted: dict[type, tuple[type, ...]] = {bool: (bool,), float: (int, float), int: (int,), str: (str,)}
+    kind = type(default)
+    if kind is tuple:
+        if isinstance(value, (list, tuple)) and all(isinstance(item, str) for item in value):
+            return tuple(value)
+        expected = "a list of strings"
+    else:
+        if isinstance(value, accepted[kind]) and (kind is bool or not isinstance(value, bool)):
+            return float(value) if kind is float else value  # type: ignore[arg-type]
+        expected = kind.__name__
+    msg = f"{name}={value!r}: expected {expected}"
+    raise RecorderError(msg)
 
 
 def _require(condition: bool, name: str, value: object, reason: str) -> None:
@@ -287,18 +318,23 @@ class RecorderConfig:
         Raises:
             RecorderError: an unknown parameter name or a bad value.
         """
-        fields = {field.name for field in dataclasses.fields(cls)}
+        defaults = {
+            field.name: field.default
+            for field in dataclasses.fields(cls)
+            if field.name not in ("topics", "types", "extra_topics")
+        }
+        defaults["extra_topics"] = ()
         kwargs: dict[str, Any] = {}
         topics = {role.role: role.default_topic for role in ROLES}
         types = {role.role: role.default_type for role in ROLES}
         for name, value in values.items():
             group, _, role = name.partition(".")
             if group == "topics" and role:
-                topics[role] = str(value)
+                topics[role] = _coerce(name, value, "")
             elif group == "types" and role:
-                types[role] = str(value)
-            elif name in fields and name not in ("topics", "types"):
-                kwargs[name] = tuple(value) if name == "extra_topics" else value
+                types[role] = _coerce(name, value, "")
+            elif name in defaults:
+                kwargs[name] = _coerce(name, value, defaults[name])
             else:
                 msg = f"{name}={value!r}: not a recorder parameter"
                 raise RecorderError(msg)

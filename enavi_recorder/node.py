@@ -201,7 +201,10 @@ def _import_message_class(type_name: str) -> Any:
 
 
 def _offered(info: TopicEndpointInfo) -> Qos:
-    profile = info.qos_profile
+    return _profile_qos(info.qos_profile)
+
+
+def _profile_qos(profile: QoSProfile) -> Qos:
     return offered_qos(
         history=int(profile.history),
         depth=int(profile.depth),
@@ -262,7 +265,6 @@ class RecorderNode(Node):
         self._episode_name = ""
         self._episode_folder: Path | None = None
         self._episode_started_s = 0.0
-        self._episode_split_count = 0
         self._event_sensor: dict[str, int] | None = None
         self._rgb_sensor: dict[str, Any] | None = None
         self._joy_buttons: list[int] = []
@@ -295,14 +297,20 @@ class RecorderNode(Node):
 
     def _declare_parameters(self) -> None:
         for name, (default, description, ranges) in _PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description, read_only=True, **ranges)
+            # Types are checked by RecorderConfig (a YAML "1" for a float is 1.0, not a crash).
+            descriptor = ParameterDescriptor(
+                description=description, read_only=True, dynamic_typing=True, **ranges
+            )
             if isinstance(default, list):
                 # An empty list has no ROS type of its own: declare the type, unset means [].
+                descriptor.dynamic_typing = False
                 self.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
             else:
                 self.declare_parameter(name, default, descriptor)
         for name, (default, description) in _EPISODE_PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+            self.declare_parameter(
+                name, default, ParameterDescriptor(description=description, dynamic_typing=True)
+            )
 
     def _parameter_value(self, name: str) -> Any:
         try:
@@ -312,21 +320,11 @@ class RecorderNode(Node):
 
     def _episode_info(self) -> EpisodeInfo:
         values = {name.split(".", 1)[1]: self.get_parameter(name).value for name in _EPISODE_PARAMETERS}
-        return EpisodeInfo(**values)
+        return EpisodeInfo.from_parameters(values)
 
     @staticmethod
     def _own_offered_qos(profile: QoSProfile) -> Qos:
-        return offered_qos(
-            history=int(profile.history),
-            depth=int(profile.depth),
-            reliability=int(profile.reliability),
-            durability=int(profile.durability),
-            deadline_ns=profile.deadline.nanoseconds,
-            lifespan_ns=profile.lifespan.nanoseconds,
-            liveliness=int(profile.liveliness),
-            liveliness_lease_duration_ns=profile.liveliness_lease_duration.nanoseconds,
-            avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
-        )
+        return _profile_qos(profile)
 
     # -- episodes ---------------------------------------------------------------------------
 

@@ -65,11 +65,18 @@ def _read_strings(folder: Path) -> list[str]:
         ({"extra_topics": ["/x:bad"]}, "extra_topics='/x:bad'"),
         ({"start_button": 3, "stop_button": 3}, "stop_button=3"),
         ({"warp_speed": 9}, "warp_speed=9: not a recorder parameter"),
+        ({"storage": 5}, "storage=5: expected str"),
+        ({"fsync": 1}, "fsync=1: expected bool"),
+        ({"subscription_depth": 10.5}, "subscription_depth=10.5: expected int"),
     ],
 )
 def test_config_refuses_bad_values_naming_the_parameter(values: dict, named: str) -> None:
     with pytest.raises(RecorderError, match=named.replace("(", r"\(").replace("[", r"\[")):
         RecorderConfig.from_parameters(values)
+
+
+def test_config_takes_an_integer_for_a_float() -> None:
+    assert RecorderConfig.from_parameters({"flush_interval_s": 2}).flush_interval_s == 2.0
 
 
 def test_config_roles_and_extra_topics() -> None:
