@@ -249,6 +249,7 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
         "-p", f"storage:={arguments.storage}",
         "-p", f"writer_queue_max_mb:={arguments.queue_mb}",
         "-p", "min_disk_free_mb:=1024.0",
+        "-p", f"tune_malloc:={str(arguments.tune_malloc).lower()}",
         "-p", "topics.commands:=''",
         "-p", "topics.joy:=''",
     ]  # fmt: skip
@@ -298,6 +299,7 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
         "fsync": arguments.fsync,
         "image_qos": arguments.image_qos,
         "glibc_tunables": arguments.glibc_tunables or "",
+        "tune_malloc": arguments.tune_malloc,
         "fastdds_profile": arguments.fastdds_profile or "",
         "published": published,
         "recorded": {role: counts.get(topic, 0) for role, topic in _TOPICS.items()},
@@ -332,6 +334,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--queue-mb", type=float, default=512.0, help="writer_queue_max_mb")
     parser.add_argument(
         "--fastdds-profile", default="", help="FASTRTPS_DEFAULT_PROFILES_FILE for both processes"
+    )
+    parser.add_argument(
+        "--tune-malloc",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the recorder's tune_malloc",
     )
     parser.add_argument("--glibc-tunables", default="", help="GLIBC_TUNABLES for the recorder process")
     parser.add_argument("--out", default="", help="work folder (default: a new temporary folder)")

@@ -208,6 +208,9 @@ class RecorderConfig:
         max_episode_duration_s: split episodes automatically after this long (0: never).
         min_disk_free_mb: refuse to start, and end the open episode, below this much free space.
         auto_start: start an episode as soon as the node is up.
+        tune_malloc: keep large buffers (images) on glibc's heap instead of fresh mmaps
+            (``mallopt``: mmap threshold 32 MB, trim threshold 1 GB): about half the writer's
+            CPU time, and no page faults on every new image while the page cache is full.
         topics: role -> topic name (empty: role not recorded).
         types: role -> expected message type.
         extra_topics: further topics, ``/name`` or ``/name:pkg/msg/Type``.
@@ -236,6 +239,7 @@ class RecorderConfig:
     max_episode_duration_s: float = 0.0
     min_disk_free_mb: float = 2048.0
     auto_start: bool = False
+    tune_malloc: bool = True
     topics: Mapping[str, str] = dataclasses.field(
         default_factory=lambda: {role.role: role.default_topic for role in ROLES}
     )

@@ -29,6 +29,8 @@ closed and the sidecar written. After SIGKILL the bag folder holds every segment
 from __future__ import annotations
 
 import collections
+import ctypes
+import ctypes.util
 import dataclasses
 import importlib
 import signal
@@ -125,6 +127,7 @@ _PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {
         {"floating_point_range": _float_range(0.0, 1e9)},
     ),
     "auto_start": (False, "start an episode as soon as the node is up", {}),
+    "tune_malloc": (True, "keep large buffers on glibc's heap (mallopt): less CPU per image", {}),
     "extra_topics": ([], "further topics to record: /name or /name:pkg/msg/Type", {}),
     "events_subscription_depth": (
         1000,
@@ -194,6 +197,26 @@ _EPISODE_PARAMETERS: dict[str, tuple[Any, str]] = {
 }
 
 
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+
+
+def _tune_malloc() -> bool:
+    """Keep buffers up to 32 MB on glibc's heap and do not return freed memory below 1 GB.
+
+    Every received image is a fresh 4 MB ``bytes`` object (and rosbags copies it a few times):
+    by default glibc serves each from a new ``mmap``, whose pages fault in (zeroed) one by one
+    and are unmapped again after the write. Measured on the writer alone (1 s of robot data:
+    30 1280x1024 images + 1000 EventPackets): 0.145 s CPU by default, 0.075 s tuned.
+    """
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, 32 * 1024 * 1024)) and bool(mallopt(_M_TRIM_THRESHOLD, 1 << 30))
+
+
 def _import_message_class(type_name: str) -> Any:
     package, _, name = type_name.split("/")
     module = importlib.import_module(f"{package}.msg")
@@ -244,6 +267,8 @@ class RecorderNode(Node):
         self.config = RecorderConfig.from_parameters(values)
         self._episode_info()  # validate the episode description now, not at the first start
         config = self.config
+        if config.tune_malloc and not _tune_malloc():
+            self.get_logger().warning("tune_malloc: mallopt is not available here (not glibc); left as is")
         self._output_folder = Path(config.output_folder).expanduser()
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._specs = {spec.key: spec for spec in config.topic_specs()}

@@ -10,6 +10,7 @@
     max_episode_duration_s: 0.0           # automatic split (0: off)
     min_disk_free_mb: 2048.0              # refuse to start / end the episode below this
     auto_start: false
+    tune_malloc: true                     # large buffers on glibc's heap: about half the writer's CPU
     subscription_depth: 100
     events_subscription_depth: 1000       # 1 s of 1 kHz EventPackets the executor may fall behind
     # /joy buttons that start/stop episodes (-1: none). enavi-teleop's own episode buttons call
