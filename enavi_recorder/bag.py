@@ -39,12 +39,22 @@ if TYPE_CHECKING:
     from rosbags.interfaces import Connection, Qos
     from rosbags.typesys.store import Typestore
 
-__all__ = ["BAG_VERSION", "STAGING_FOLDER", "SegmentedBagWriter", "fsync_path", "write_text_atomically"]
+__all__ = [
+    "BAG_VERSION",
+    "STAGING_FOLDER",
+    "YAML_DUMPER",
+    "SegmentedBagWriter",
+    "fsync_path",
+    "write_text_atomically",
+]
 
 BAG_VERSION: Literal[9] = 9
 """rosbag2 metadata version written (Jazzy's)."""
 STAGING_FOLDER = ".writing"
 """Subfolder of the bag holding the segment being written (never listed in metadata.yaml)."""
+
+YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+"""libyaml's safe dumper where PyYAML has it (the pure-Python one costs ~30 ms per rewrite)."""
 
 _SUFFIX = {"mcap": ".mcap", "sqlite3": ".db3"}
 _PLUGIN = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -310,7 +320,7 @@ class SegmentedBagWriter:
             "custom_data": self._custom_data or None,
             "ros_distro": "jazzy",
         }
-        text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+        text = yaml.dump({"rosbag2_bagfile_information": info}, Dumper=YAML_DUMPER, sort_keys=False)
         write_text_atomically(self.folder / "metadata.yaml", text, fsync=self._fsync)
 
 

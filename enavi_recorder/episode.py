@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import importlib.metadata
 import re
 import shutil
@@ -23,7 +24,7 @@ from typing import Any
 
 import yaml
 
-from enavi_recorder.bag import write_text_atomically
+from enavi_recorder.bag import YAML_DUMPER, write_text_atomically
 from enavi_recorder.config import EpisodeInfo
 
 __all__ = [
@@ -59,6 +60,7 @@ UNFINISHED_REASON = "recording did not finish: the recorder stopped before closi
 """``status_reason`` while an episode is open (what a killed recorder leaves behind)."""
 
 
+@functools.cache
 def software_version() -> str:
     """The ``software`` value: ``enavi <version>``."""
     try:
@@ -172,5 +174,5 @@ class Sidecar:
 
     def write(self) -> None:
         """Write (replace) the sidecar file atomically."""
-        text = yaml.safe_dump(self.as_dict(), sort_keys=False, allow_unicode=True)
+        text = yaml.dump(self.as_dict(), Dumper=YAML_DUMPER, sort_keys=False, allow_unicode=True)
         write_text_atomically(self.path, text, fsync=self.fsync)

@@ -26,8 +26,6 @@ import collections
 import dataclasses
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 if TYPE_CHECKING:
     from collections.abc import Iterable, Mapping
 
@@ -130,7 +128,7 @@ class FrameTriggerMatcher:
             return
         edge_ns = self._edges.pop(best)
         self._delays_ns.append(frame_ns - edge_ns)
-        self._latency_ns = int(np.median(np.fromiter(self._delays_ns, np.int64)))
+        self._latency_ns = sorted(self._delays_ns)[len(self._delays_ns) // 2]  # the (upper) median
         self.matched += 1
 
     def _drop_old_edges(self) -> None:
