@@ -94,14 +94,16 @@ class SegmentedBagWriter:
     Not thread-safe: one thread (the recorder's writer thread) owns it.
 
     Args:
-        folder: the bag folder; must not exist (never overwritten).
+        folder: the bag folder; must not exist (never overwritten), unless ``reserved``.
         storage: ``mcap`` or ``sqlite3``.
         typestore: knows every message type that will be added (message definitions and hashes).
         fsync: fsync finished segments and ``metadata.yaml`` (survives power loss).
         custom_data: string pairs stored in ``metadata.yaml``'s ``custom_data``.
+        reserved: the caller created ``folder`` (empty) to claim its name; write into it.
 
     Raises:
-        RecorderError: the folder exists or cannot be created, or the storage is unknown.
+        RecorderError: the folder exists (or, reserved, is not empty) or cannot be created, or
+            the storage is unknown.
     """
 
     def __init__(
@@ -112,6 +114,7 @@ class SegmentedBagWriter:
         typestore: Typestore,
         fsync: bool = True,
         custom_data: dict[str, str] | None = None,
+        reserved: bool = False,
     ) -> None:
         if storage not in _PLUGIN:
             msg = f"storage {storage!r}: expected one of {', '.join(_PLUGIN)}"
@@ -122,7 +125,12 @@ class SegmentedBagWriter:
         self._fsync = fsync
         self._custom_data = dict(custom_data or {})
         try:
-            self.folder.mkdir(parents=True, exist_ok=False)
+            if reserved:
+                if any(self.folder.iterdir()):
+                    msg = f"{self.folder} is not empty, not overwriting"
+                    raise RecorderError(msg)
+            else:
+                self.folder.mkdir(parents=True, exist_ok=False)
             (self.folder / STAGING_FOLDER).mkdir()
         except FileExistsError:
             msg = f"{self.folder} exists already, not overwriting"

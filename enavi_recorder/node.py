@@ -381,11 +381,10 @@ class RecorderNode(Node):
                 f"below min_disk_free_mb={self.config.min_disk_free_mb:g}"
             )
         try:
-            self._output_folder.mkdir(parents=True, exist_ok=True)
+            folder = self._reserve_episode_folder(info.name_prefix)
         except OSError as error:
-            return False, f"not started: cannot create {self._output_folder} ({error.strerror})"
-        name = next_episode_name(self._output_folder, info.name_prefix)
-        folder = self._output_folder / name
+            return False, f"not started: cannot create a folder in {self._output_folder} ({error.strerror})"
+        name = folder.name
         sidecar = Sidecar(
             folder=folder,
             info=info,
@@ -410,6 +409,17 @@ class RecorderNode(Node):
         self._episode_folder = folder
         self._episode_started_s = time.monotonic()
         return True, f"recording {name} into {folder}"
+
+    def _reserve_episode_folder(self, prefix: str) -> Path:
+        """Create the next episode folder now, so that its name is taken before the writer runs."""
+        self._output_folder.mkdir(parents=True, exist_ok=True)
+        while True:
+            folder = self._output_folder / next_episode_name(self._output_folder, prefix)
+            try:
+                folder.mkdir()
+            except FileExistsError:  # another recorder took it in between: take the next one
+                continue
+            return folder
 
     def stop_episode(self, status: str = STATUS_COMPLETE, reason: str = "") -> tuple[bool, str]:
         """End the open episode; return whether one was open and a one-line message."""

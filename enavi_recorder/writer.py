@@ -380,6 +380,7 @@ class EpisodeWriter:
                 typestore=self._typestore,
                 fsync=self._fsync,
                 custom_data={"enavi.episode": item.folder.name, "enavi.source": "enavi-recorder"},
+                reserved=item.folder.is_dir(),
             )
             for topic in self._topics.values():
                 bag.add_topic(topic.key, topic.topic, topic.msgtype, topic.offered_qos)
@@ -449,8 +450,6 @@ class EpisodeWriter:
         self._bag, self._sidecar = None, None
 
     def _break(self, reason: str) -> None:
-        with self._condition:
-            self._stats.broken_reason = reason
         self._segment_deadline_s = None
         bag = self._bag
         if bag is not None:
@@ -459,6 +458,9 @@ class EpisodeWriter:
             self._sidecar.status, self._sidecar.status_reason = STATUS_BROKEN, reason
             with contextlib.suppress(Exception):  # the disk is failing; the event below says so
                 self._sidecar.write()
+        # Only now visible to the node: whoever sees the episode broken finds the sidecar saying so.
+        with self._condition:
+            self._stats.broken_reason = reason
         self._event("broken", f"episode {self._stats.episode} broken: {reason}")
 
     def _event(self, kind: str, text: str) -> None:

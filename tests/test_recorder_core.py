@@ -330,6 +330,11 @@ def test_bag_never_overwrites(tmp_path: Path) -> None:
     (tmp_path / "taken").mkdir()
     with pytest.raises(RecorderError, match="exists already, not overwriting"):
         SegmentedBagWriter(tmp_path / "taken", storage="mcap", typestore=STORE)
+    # A folder the caller reserved (created empty to claim the name) is written into ...
+    SegmentedBagWriter(tmp_path / "taken", storage="mcap", typestore=STORE, reserved=True).close()
+    # ... but never one that holds something.
+    with pytest.raises(RecorderError, match="is not empty, not overwriting"):
+        SegmentedBagWriter(tmp_path / "taken", storage="mcap", typestore=STORE, reserved=True)
 
 
 # -- the writer thread --------------------------------------------------------------------------
