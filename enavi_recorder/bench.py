@@ -46,7 +46,10 @@ from rclpy.utilities import try_shutdown
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import CameraInfo, Image
 
+from enavi_msgs_py import typestore
+from enavi_recorder.bag import SegmentedBagWriter
 from enavi_recorder.cdr import parse_event_packet
+from enavi_recorder.memory import tune_malloc
 from enavi_recorder.synthetic import synthetic_cd_events
 from enavi_sync.cli import EnaviError, command
 from enavi_sync.evt3 import TRIGGER_DTYPE, Evt3Encoder
@@ -321,6 +324,39 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
     return result
 
 
+def _writer_only() -> dict[str, Any]:
+    """CPU of the bag writer alone per second of robot data, default malloc vs ``tune_malloc``.
+
+    One second of data: 30 images of 1280x1024 rgb8 and 1000 EventPackets of 25 KB, written
+    into a segment and flushed; best of 5, both variants in this one process (untuned first:
+    mallopt cannot be undone).
+    """
+    image = os.urandom(3 * 1280 * 1024 + 200)
+    packet = os.urandom(25_000)
+    result: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="enavi-bench-writer-") as folder:
+        for variant in ("default_malloc", "tune_malloc"):
+            if variant == "tune_malloc" and not tune_malloc():
+                break
+            best_s = float("inf")
+            for attempt in range(5):
+                bag = SegmentedBagWriter(
+                    Path(folder) / f"{variant}-{attempt}", storage="mcap", typestore=typestore(), fsync=False
+                )
+                bag.add_topic("image", "/image_raw", "sensor_msgs/msg/Image")
+                bag.add_topic("events", "/event_camera/events", "event_camera_msgs/msg/EventPacket")
+                start = time.process_time()
+                for frame in range(30):
+                    bag.write("image", frame, image)
+                    for k in range(33 if frame < 29 else 43):
+                        bag.write("events", frame * 100 + k, packet)
+                bag.close()
+                best_s = min(best_s, time.process_time() - start)
+                shutil.rmtree(Path(folder) / f"{variant}-{attempt}")
+            result[f"writer_cpu_s_per_s_{variant}"] = round(best_s, 3)
+    return result
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m enavi_recorder.bench",
@@ -345,6 +381,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", default="", help="work folder (default: a new temporary folder)")
     parser.add_argument("--keep", action="store_true", help="keep the recorded bag")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument(
+        "--writer-only", action="store_true", help="measure the bag writer alone (default vs tune_malloc)"
+    )
     parser.add_argument("--publish", action="store_true", help=argparse.SUPPRESS)
     return parser
 
@@ -355,6 +394,9 @@ def main(argv: list[str] | None = None) -> int:
     arguments = _parser().parse_args(argv)
     if arguments.publish:
         return _publish(arguments)
+    if arguments.writer_only:
+        print(json.dumps({"machine": f"{_cpu_model()}, {os.cpu_count()} cores", **_writer_only()}, indent=2))
+        return 0
     result = _run(arguments)
     if arguments.json:
         print(json.dumps(result, indent=2))

@@ -29,8 +29,6 @@ closed and the sidecar written. After SIGKILL the bag folder holds every segment
 from __future__ import annotations
 
 import collections
-import ctypes
-import ctypes.util
 import dataclasses
 import importlib
 import signal
@@ -68,6 +66,7 @@ from enavi_recorder.episode import (
 )
 from enavi_recorder.errors import RecorderError
 from enavi_recorder.health import StreamHealth, WarningThrottle
+from enavi_recorder.memory import tune_malloc
 from enavi_recorder.qos import offered_qos, subscription_qos
 from enavi_recorder.triggers import TriggerScanner
 from enavi_recorder.writer import EpisodeWriter
@@ -197,26 +196,6 @@ _EPISODE_PARAMETERS: dict[str, tuple[Any, str]] = {
 }
 
 
-_M_TRIM_THRESHOLD = -1
-_M_MMAP_THRESHOLD = -3
-
-
-def _tune_malloc() -> bool:
-    """Keep buffers up to 32 MB on glibc's heap and do not return freed memory below 1 GB.
-
-    Every received image is a fresh 4 MB ``bytes`` object (and rosbags copies it a few times):
-    by default glibc serves each from a new ``mmap``, whose pages fault in (zeroed) one by one
-    and are unmapped again after the write. Measured on the writer alone (1 s of robot data:
-    30 1280x1024 images + 1000 EventPackets): 0.145 s CPU by default, 0.075 s tuned.
-    """
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    return bool(mallopt(_M_MMAP_THRESHOLD, 32 * 1024 * 1024)) and bool(mallopt(_M_TRIM_THRESHOLD, 1 << 30))
-
-
 def _import_message_class(type_name: str) -> Any:
     package, _, name = type_name.split("/")
     module = importlib.import_module(f"{package}.msg")
@@ -267,7 +246,7 @@ class RecorderNode(Node):
         self.config = RecorderConfig.from_parameters(values)
         self._episode_info()  # validate the episode description now, not at the first start
         config = self.config
-        if config.tune_malloc and not _tune_malloc():
+        if config.tune_malloc and not tune_malloc():
             self.get_logger().warning("tune_malloc: mallopt is not available here (not glibc); left as is")
         self._output_folder = Path(config.output_folder).expanduser()
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)

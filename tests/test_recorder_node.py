@@ -72,7 +72,15 @@ class Harness:
 
         from enavi_recorder.node import RecorderNode
 
-        values = {"output_folder": str(output), "min_disk_free_mb": 1.0, "fsync": False, **parameters}
+        # tune_malloc is process-wide: leave the test process's allocator alone (the process tests
+        # run the recorder with it).
+        values = {
+            "output_folder": str(output),
+            "min_disk_free_mb": 1.0,
+            "fsync": False,
+            "tune_malloc": False,
+            **parameters,
+        }
         node = RecorderNode(
             context=self.context,
             parameter_overrides=[Parameter(name, value=value) for name, value in values.items()],
@@ -461,7 +469,15 @@ def test_params_file_loads_and_every_key_is_declared(harness: Harness, tmp_path:
     params_file = REPO_ROOT / "params" / "recorder.yaml"
     node = RecorderNode(
         context=harness.context,
-        cli_args=["--ros-args", "--params-file", str(params_file), "-p", f"output_folder:={tmp_path}"],
+        cli_args=[
+            "--ros-args",
+            "--params-file",
+            str(params_file),
+            "-p",
+            f"output_folder:={tmp_path}",
+            "-p",
+            "tune_malloc:=false",
+        ],  # fmt: skip
     )
     try:
         keys = yaml.safe_load(params_file.read_text())["/**"]["ros__parameters"]
