@@ -477,7 +477,7 @@ def test_params_file_loads_and_every_key_is_declared(harness: Harness, tmp_path:
             f"output_folder:={tmp_path}",
             "-p",
             "tune_malloc:=false",
-        ],  # fmt: skip
+        ],
     )
     try:
         keys = yaml.safe_load(params_file.read_text())["/**"]["ros__parameters"]
