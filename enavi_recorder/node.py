@@ -41,7 +41,11 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from enavi_msgs.msg import RecorderStatus, TopicStatus, TriggerEvent
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterUninitializedException,
+)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -300,6 +304,13 @@ class RecorderNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
+        try:
+            self._declare_each_parameter()
+        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
+            # rclpy's own range check (the descriptors' ranges): one line, like ours.
+            raise RecorderError(str(error).split(": ", 1)[-1].rsplit(": ", 1)[0]) from None
+
+    def _declare_each_parameter(self) -> None:
         for name, (default, description, ranges) in _PARAMETERS.items():
             # Types are checked by RecorderConfig (a YAML "1" for a float is 1.0, not a crash).
             descriptor = ParameterDescriptor(

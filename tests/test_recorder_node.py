@@ -502,6 +502,8 @@ def test_a_bad_parameter_is_refused_with_its_name(harness: Harness, tmp_path: Pa
         harness.recorder(tmp_path, storage="tape")
     with pytest.raises(RecorderError, match="storage=5: expected str"):
         harness.recorder(tmp_path, storage=5)
+    with pytest.raises(RecorderError, match="flush_interval_s out of range"):
+        harness.recorder(tmp_path, flush_interval_s=-1.0)
     assert harness.recorder(tmp_path, flush_interval_s=2).config.flush_interval_s == 2.0  # YAML "2"
     with pytest.raises(RecorderError, match=r"episode\.lighting='dusk'"):
         harness.recorder(tmp_path, **{"episode.lighting": "dusk"})
