@@ -158,6 +158,7 @@ def _stop_and_flush(harness: Harness, recorder: Any) -> Path:
 def test_recorder_writes_every_message_byte_identical_and_publishes_the_stream_triggers(
     harness: Harness, tmp_path: Path
 ) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
     from enavi_msgs.msg import RecorderStatus, TriggerEvent
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -173,6 +174,8 @@ def test_recorder_writes_every_message_byte_identical_and_publishes_the_stream_t
         depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
     )
     harness.node.create_subscription(RecorderStatus, "/enavi_recorder/status", statuses.append, latched)
+    diagnostics: list[Any] = []
+    harness.node.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, _reliable_qos())
 
     response = harness.call("/enavi_recorder/start_episode")
     assert response.success and "office_a-P1-S1-normal-000" in response.message
@@ -221,6 +224,20 @@ def test_recorder_writes_every_message_byte_identical_and_publishes_the_stream_t
     assert harness.spin(events_counted, timeout_s=3.0)
     status = statuses[-1]
     assert status.triggers_without_frame == 2 and status.episode_name == folder.name
+    assert status.disk_free_bytes > 0 and status.bytes_written == sum(
+        len(data) for topic in recorded.values() for data in topic
+    )
+    assert abs(status.expected_trigger_rate_hz - 30.0) < 1e-9
+
+    assert harness.spin(lambda: bool(diagnostics), timeout_s=3.0)
+    entries = {entry.name: entry for entry in diagnostics[-1].status}
+    main = entries["enavi_recorder: recorder"]
+    assert {value.key for value in main.values} >= {
+        "event_packet_seq_gaps",
+        "disk_free_bytes",
+        "trigger_rate_hz",
+    }
+    assert "enavi_recorder: /event_camera/events" in entries
 
 
 @pytest.fixture(scope="module")
