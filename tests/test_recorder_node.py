@@ -333,6 +333,27 @@ def test_latched_messages_are_in_every_episode(harness: Harness, tmp_path: Path)
         assert store.deserialize_cdr(data, "std_msgs/msg/String").data == "v7"
 
 
+def test_a_best_effort_publisher_joining_a_reliable_topic_is_heard(harness: Harness, tmp_path: Path) -> None:
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    reliable = harness.publisher("odom", Odometry)
+    recorder = harness.recorder(tmp_path, discovery_period_s=0.1)
+    harness.wait_subscribed(recorder, {"odom"})
+    assert recorder._subscribed["odom"].reliable
+    best_effort = harness.node.create_publisher(
+        Odometry, "/odom", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    )
+    assert harness.spin(lambda: not recorder._subscribed["odom"].reliable, timeout_s=5.0)
+    assert harness.spin(
+        lambda: best_effort.get_subscription_count() > 0 and reliable.get_subscription_count() > 0
+    )
+    before = recorder._health._topics["odom"].received
+    best_effort.publish(Odometry())
+    reliable.publish(Odometry())
+    assert harness.spin(lambda: recorder._health._topics["odom"].received == before + 2, timeout_s=5.0)
+
+
 def test_services_refuse_what_makes_no_sense(harness: Harness, tmp_path: Path) -> None:
     recorder = harness.recorder(tmp_path)
     response = harness.call("/enavi_recorder/stop_episode")
