@@ -217,17 +217,6 @@ class HealthReport:
         """True when there is no warning."""
         return not self.warnings
 
-    def summary(self) -> dict[str, int]:
-        """The counters, for the episode sidecar's ``recording_health``."""
-        return {
-            "trigger_edges_rising": self.trigger_edges_rising,
-            "trigger_edges_falling": self.trigger_edges_falling,
-            "frames_without_trigger": self.frames_without_trigger,
-            "triggers_without_frame": self.triggers_without_frame,
-            "event_packet_seq_gaps": self.event_packet_seq_gaps,
-            "corrupt_event_packets": self.corrupt_event_packets,
-        }
-
 
 @dataclasses.dataclass
 class _Topic:

@@ -302,19 +302,22 @@ class EpisodeWriter:
                         break
                     self._condition.wait(wait_s)
                 batch = [self._queue.popleft() for _ in range(min(_BATCH, len(self._queue)))]
-            written_bytes = 0
+            handled_bytes = 0  # written or discarded: no longer held by the queue
             stop = False
             for item in batch:
-                if isinstance(item, _Message):
-                    self._write(item)
-                    written_bytes += len(item.data)
-                elif isinstance(item, _Stop):
-                    stop = True
-                else:
-                    self._handle_control(item)
-            if written_bytes:
+                try:
+                    if isinstance(item, _Message):
+                        handled_bytes += len(item.data)
+                        self._write(item)
+                    elif isinstance(item, _Stop):
+                        stop = True
+                    else:
+                        self._handle_control(item)
+                except Exception as error:  # a bug must not kill the thread silently: report it
+                    self._break(f"the writer failed: {error!r}")
+            if handled_bytes:
                 with self._condition:
-                    self._queued_bytes -= written_bytes
+                    self._queued_bytes -= handled_bytes
             wait_s = self._time_to_flush_s()
             if wait_s is not None and wait_s <= 0:
                 self._flush()
