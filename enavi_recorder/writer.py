@@ -305,16 +305,9 @@ class EpisodeWriter:
             handled_bytes = 0  # written or discarded: no longer held by the queue
             stop = False
             for item in batch:
-                try:
-                    if isinstance(item, _Message):
-                        handled_bytes += len(item.data)
-                        self._write(item)
-                    elif isinstance(item, _Stop):
-                        stop = True
-                    else:
-                        self._handle_control(item)
-                except Exception as error:  # a bug must not kill the thread silently: report it
-                    self._break(f"the writer failed: {error!r}")
+                if isinstance(item, _Message):
+                    handled_bytes += len(item.data)
+                stop = self._handle(item) or stop
             if handled_bytes:
                 with self._condition:
                     self._queued_bytes -= handled_bytes
@@ -325,6 +318,19 @@ class EpisodeWriter:
                 if self._bag is not None:
                     self._finish(_End("interrupted", "recorder shut down while recording", {}))
                 return
+
+    def _handle(self, item: object) -> bool:
+        """Handle one queue item; True for the stop request."""
+        try:
+            if isinstance(item, _Message):
+                self._write(item)
+            elif isinstance(item, _Stop):
+                return True
+            else:
+                self._handle_control(item)
+        except Exception as error:  # a bug must not end the thread silently: report it
+            self._break(f"the writer failed: {error!r}")
+        return False
 
     def _time_to_flush_s(self) -> float | None:
         if self._segment_deadline_s is None:
