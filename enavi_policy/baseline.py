@@ -1,0 +1,378 @@
+"""The paper's classical baseline: a person detector, then PID control on the detected box.
+
+Per frame a detector gives the person's box ``(x0, y0, x1, y1)`` in output pixels (or none).
+Two errors drive two PID controllers:
+
+- heading: ``e_omega = -(box centre x - W/2) / (W/2)`` (positive when the person is left of the
+  image centre, so a positive gain turns left, REP-103), controlling ``omega``;
+- distance: ``e_v = h_set - box height / H`` (positive when the person is farther than the set
+  point, i.e. looks smaller), controlling ``v``.
+
+``u = kp * e + ki * I + kd * D`` with ``I`` the error integrated over time (clamped to
+``integral_limit``, reset while the person is not seen) and ``D`` its finite difference between
+consecutive frames with a detection. While no person is seen the command is zero. Outputs are
+clamped to the largest |v| and |omega| of the training split.
+
+"Tuned on the training split": for a fixed ``h_set`` the command is linear in the three gains,
+so they are fitted by least absolute deviations (iteratively reweighted least squares) against
+the expert's actions over all training frames with a detection; ``h_set`` is chosen on a grid. The
+fit minimises the same MAE the evaluation reports.
+
+Detectors: ``hog`` (OpenCV 4's HOG + linear SVM people detector, offline), ``yolo``
+(ultralytics YOLOv8n, where its weight file exists; offline without it, a one-line error) and
+``oracle`` (the simulator's ground truth ``ground_truth/person_bbox_px`` and ``person_visible``,
+which tests the control part alone).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from enavi_policy.errors import PolicyError
+from enavi_sync import episode_file as ef
+
+__all__ = [
+    "DETECTORS",
+    "GT_PERSON_BBOX",
+    "GT_PERSON_VISIBLE",
+    "GT_PERSON_XY",
+    "Detector",
+    "HogDetector",
+    "OracleDetector",
+    "PidFeatures",
+    "PidGains",
+    "YoloDetector",
+    "detect_episode",
+    "make_detector",
+    "pid_actions",
+    "pid_features",
+    "tune_pid",
+]
+
+GT_PERSON_BBOX = f"{ef.GROUND_TRUTH}/person_bbox_px"
+"""Ground truth: (N, 4) float32 x0, y0, x1, y1 in output pixels, NaN when not visible."""
+GT_PERSON_VISIBLE = f"{ef.GROUND_TRUTH}/person_visible"
+"""Ground truth: (N,) bool, the person is in view and not occluded."""
+GT_PERSON_XY = f"{ef.GROUND_TRUTH}/person_xy_m"
+"""Ground truth: (N, 2) person position in the robot base frame, m."""
+
+DETECTORS = ("hog", "yolo", "oracle")
+
+BoxArray = npt.NDArray[np.float64]
+
+
+class Detector(Protocol):
+    """Finds the person in the frames of an episode."""
+
+    name: str
+
+    def boxes(self, episode: ef.open_episode) -> BoxArray:
+        """(N, 4) boxes x0, y0, x1, y1 in output pixels, one per row, NaN where none was found."""
+        ...
+
+
+class OracleDetector:
+    """The simulator's ground-truth box (the episode file's ``ground_truth/`` group)."""
+
+    name = "oracle"
+
+    def boxes(self, episode: ef.open_episode) -> BoxArray:
+        """Ground-truth boxes; NaN where the person is not visible."""
+        if GT_PERSON_BBOX not in episode:
+            msg = (
+                f"{episode.path}: no {GT_PERSON_BBOX} (the oracle detector needs simulated episodes "
+                "with ground truth; use --detector hog or yolo)"
+            )
+            raise PolicyError(msg)
+        boxes = np.asarray(episode[GT_PERSON_BBOX][:], dtype=np.float64)
+        if GT_PERSON_VISIBLE in episode:
+            visible = np.asarray(episode[GT_PERSON_VISIBLE][:], dtype=bool)
+            boxes[~visible] = np.nan
+        return boxes
+
+
+class HogDetector:
+    """OpenCV 4's HOG people detector (Dalal-Triggs, 64x128 window); the strongest box per frame.
+
+    Args:
+        upscale: images are enlarged by this factor first, since the detector's window is 128
+            pixels tall and a person at 180x320 often is not.
+        hit_threshold: SVM score a window must exceed.
+        min_weight: a detection weaker than this counts as none.
+    """
+
+    name = "hog"
+
+    def __init__(self, *, upscale: float = 2.0, hit_threshold: float = 0.0, min_weight: float = 0.3) -> None:
+        if not hasattr(cv2, "HOGDescriptor_getDefaultPeopleDetector"):
+            msg = (
+                f"OpenCV {cv2.__version__} has no HOG people detector (OpenCV 5 removed it; install opencv<5)"
+            )
+            raise PolicyError(msg)
+        self._hog = cv2.HOGDescriptor()
+        self._hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+        self.upscale = upscale
+        self.hit_threshold = hit_threshold
+        self.min_weight = min_weight
+
+    def detect(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
+        """The strongest person box in one RGB image, (4,), NaN when none."""
+        image: npt.NDArray[Any] = rgb
+        if self.upscale != 1.0:
+            image = cv2.resize(rgb, None, fx=self.upscale, fy=self.upscale, interpolation=cv2.INTER_LINEAR)
+        found, weights = self._hog.detectMultiScale(
+            image, hitThreshold=self.hit_threshold, winStride=(8, 8), padding=(8, 8), scale=1.05
+        )
+        if len(found) == 0:
+            return np.full(4, np.nan)
+        best = int(np.argmax(np.asarray(weights).reshape(-1)))
+        if float(np.asarray(weights).reshape(-1)[best]) < self.min_weight:
+            return np.full(4, np.nan)
+        x, y, w, h = (float(v) / self.upscale for v in found[best])
+        return np.array([x, y, x + w, y + h])
+
+    def boxes(self, episode: ef.open_episode) -> BoxArray:
+        """One detection per RGB row."""
+        return (
+            np.stack([self.detect(rgb) for rgb in episode.rows(ef.RGB)]) if len(episode) else np.zeros((0, 4))
+        )
+
+
+class YoloDetector:
+    """ultralytics YOLO (YOLOv8n in the paper), class 0 (person), the most confident box.
+
+    Args:
+        weights: the ``.pt`` weight file. It must exist: offline, ultralytics cannot download it.
+        confidence: detections below this confidence are ignored.
+        device: torch device string for ultralytics (``"cpu"``, ``"0"``, ...).
+    """
+
+    name = "yolo"
+
+    def __init__(
+        self, weights: Path | str = "yolov8n.pt", *, confidence: float = 0.25, device: str = "cpu"
+    ) -> None:
+        path = Path(weights)
+        try:
+            import ultralytics  # noqa: PLC0415 - optional dependency (the 'baseline' extra)
+        except ImportError as error:
+            msg = "the yolo detector needs ultralytics (pip install 'enavi[baseline]'); or use --detector hog"
+            raise PolicyError(msg) from error
+        if not path.is_file():
+            msg = (
+                f"yolo: weight file {path} not found, and it cannot be downloaded offline; pass "
+                "--yolo-weights PATH to an existing file, or use --detector hog|oracle"
+            )
+            raise PolicyError(msg)
+        self._model: Any = ultralytics.YOLO(str(path))
+        self.confidence = confidence
+        self.device = device
+
+    def detect(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
+        """The most confident person box in one RGB image, (4,), NaN when none."""
+        bgr = np.ascontiguousarray(rgb[..., ::-1])  # ultralytics takes numpy images as BGR
+        result = self._model.predict(
+            bgr, classes=[0], conf=self.confidence, verbose=False, device=self.device
+        )[0]
+        if result.boxes is None or len(result.boxes) == 0:
+            return np.full(4, np.nan)
+        confidences = result.boxes.conf.cpu().numpy()
+        return np.asarray(result.boxes.xyxy.cpu().numpy()[int(np.argmax(confidences))], dtype=np.float64)
+
+    def boxes(self, episode: ef.open_episode) -> BoxArray:
+        """One detection per RGB row."""
+        return (
+            np.stack([self.detect(rgb) for rgb in episode.rows(ef.RGB)]) if len(episode) else np.zeros((0, 4))
+        )
+
+
+def make_detector(name: str, *, yolo_weights: Path | str = "yolov8n.pt", device: str = "cpu") -> Detector:
+    """The detector called ``name`` (``hog``, ``yolo`` or ``oracle``)."""
+    if name == "oracle":
+        return OracleDetector()
+    if name == "hog":
+        return HogDetector()
+    if name == "yolo":
+        return YoloDetector(yolo_weights, device=device)
+    msg = f"unknown detector {name!r}; choose from {', '.join(DETECTORS)}"
+    raise PolicyError(msg)
+
+
+def detect_episode(
+    detector: Detector, path: Path | str
+) -> tuple[BoxArray, npt.NDArray[np.float64], int, int]:
+    """Run ``detector`` over an episode file.
+
+    Returns:
+        ``(boxes (N, 4), t_s (N,), width, height)``: boxes NaN where none, frame times in seconds
+        from the first frame.
+    """
+    with ef.open_episode(path) as episode:
+        boxes = detector.boxes(episode)
+        t_ns = np.asarray(episode[ef.T_HOST_NS][:], dtype=np.int64)
+        width, height = episode.header.width, episode.header.height
+    t_s = (t_ns - t_ns[0]).astype(np.float64) * 1e-9 if len(t_ns) else np.zeros(0)
+    return boxes, t_s, width, height
+
+
+@dataclasses.dataclass(frozen=True)
+class PidFeatures:
+    """The per-frame inputs of the two controllers, before their gains.
+
+    Attributes:
+        visible: (N,) a box was found.
+        heading_error: (N,) ``e_omega``, 0 where not visible.
+        box_height: (N,) box height / image height, NaN where not visible.
+        t_s: (N,) frame times, seconds.
+    """
+
+    visible: npt.NDArray[np.bool_]
+    heading_error: npt.NDArray[np.float64]
+    box_height: npt.NDArray[np.float64]
+    t_s: npt.NDArray[np.float64]
+
+
+@dataclasses.dataclass(frozen=True)
+class PidGains:
+    """Gains of the two PID controllers and the distance set point (module docstring)."""
+
+    kp_omega: float
+    ki_omega: float
+    kd_omega: float
+    kp_v: float
+    ki_v: float
+    kd_v: float
+    height_setpoint: float
+    integral_limit: float
+    v_max_mps: float
+    omega_max_rps: float
+
+
+def pid_features(boxes: BoxArray, t_s: npt.NDArray[np.float64], width: int, height: int) -> PidFeatures:
+    """Turn detected boxes into controller inputs."""
+    boxes = np.asarray(boxes, dtype=np.float64)
+    visible: npt.NDArray[np.bool_] = np.asarray(np.isfinite(boxes).all(axis=1))
+    centre = (boxes[:, 0] + boxes[:, 2]) / 2
+    heading = np.where(visible, -(centre - width / 2) / (width / 2), 0.0)
+    box_height = np.where(visible, (boxes[:, 3] - boxes[:, 1]) / height, np.nan)
+    return PidFeatures(
+        visible=visible, heading_error=heading, box_height=box_height, t_s=np.asarray(t_s, float)
+    )
+
+
+def _pid_terms(
+    error: npt.NDArray[np.float64], features: PidFeatures, integral_limit: float
+) -> npt.NDArray[np.float64]:
+    """(N, 3) columns e, I, D of one controller (zeros where not visible)."""
+    n = len(error)
+    terms = np.zeros((n, 3))
+    integral = 0.0
+    previous: float | None = None
+    for i in range(n):
+        if not features.visible[i]:
+            integral, previous = 0.0, None
+            continue
+        dt = features.t_s[i] - features.t_s[i - 1] if i > 0 else 1 / 30
+        dt = dt if dt > 0 else 1 / 30
+        integral = float(np.clip(integral + error[i] * dt, -integral_limit, integral_limit))
+        derivative = (error[i] - previous) / dt if previous is not None else 0.0
+        terms[i] = (error[i], integral, derivative)
+        previous = float(error[i])
+    return terms
+
+
+def pid_actions(features: PidFeatures, gains: PidGains) -> npt.NDArray[np.float32]:
+    """The baseline's ``[v, omega]`` per frame, (N, 2) float32; zero where no person is seen."""
+    omega_terms = _pid_terms(features.heading_error, features, gains.integral_limit)
+    distance_error = np.where(features.visible, gains.height_setpoint - features.box_height, 0.0)
+    v_terms = _pid_terms(distance_error, features, gains.integral_limit)
+    omega = omega_terms @ np.array([gains.kp_omega, gains.ki_omega, gains.kd_omega])
+    v = v_terms @ np.array([gains.kp_v, gains.ki_v, gains.kd_v])
+    action = np.stack(
+        [
+            np.clip(v, -gains.v_max_mps, gains.v_max_mps),
+            np.clip(omega, -gains.omega_max_rps, gains.omega_max_rps),
+        ],
+        axis=1,
+    )
+    action[~features.visible] = 0.0
+    return action.astype(np.float32)
+
+
+def _l1_fit(
+    terms: npt.NDArray[np.float64], target: npt.NDArray[np.float64], iterations: int = 30
+) -> npt.NDArray[np.float64]:
+    """Least absolute deviations by iteratively reweighted least squares (no intercept)."""
+    scale = np.maximum(np.abs(terms).max(axis=0), 1e-9)  # condition the columns
+    x = terms / scale
+    weights = np.ones(len(target))
+    coefficients = np.zeros(terms.shape[1])
+    for _ in range(iterations):
+        sqrt_w = np.sqrt(weights)[:, None]
+        coefficients, *_ = np.linalg.lstsq(x * sqrt_w, target * sqrt_w[:, 0], rcond=None)
+        residual = np.abs(target - x @ coefficients)
+        weights = 1.0 / np.maximum(residual, 1e-4)
+    return coefficients / scale  # type: ignore[no-any-return]
+
+
+def tune_pid(
+    episodes: Sequence[tuple[PidFeatures, npt.NDArray[np.float32]]],
+    *,
+    integral_limit: float = 1.0,
+    setpoints: npt.NDArray[np.float64] | None = None,
+) -> PidGains:
+    """Fit the gains and the distance set point to the expert's actions (module docstring).
+
+    Args:
+        episodes: per training episode, its features and the expert's actions (N, 2) (NaN rows
+            are ignored).
+        integral_limit: clamp of the integrators, error-seconds.
+        setpoints: candidate box-height set points (default 0.02 .. 1.00 in steps of 0.02).
+    """
+    if not episodes:
+        msg = "no training episodes to tune the PID gains on"
+        raise PolicyError(msg)
+    expert = np.concatenate([a for _, a in episodes]).astype(np.float64)
+    known = np.isfinite(expert).all(axis=1)
+    visible = np.concatenate([f.visible for f, _ in episodes]) & known
+    if visible.sum() < 3:
+        found = int(visible.sum())
+        msg = f"only {found} training frames with a detected person and a known action: cannot tune PID"
+        raise PolicyError(msg)
+    v_max = float(np.abs(expert[known, 0]).max())
+    omega_max = float(np.abs(expert[known, 1]).max())
+    omega_terms = np.concatenate([_pid_terms(f.heading_error, f, integral_limit) for f, _ in episodes])
+    k_omega = _l1_fit(omega_terms[visible], expert[visible, 1])
+    best: tuple[float, float, npt.NDArray[np.float64]] = (math.inf, 0.0, np.zeros(3))
+    for setpoint in np.arange(0.02, 1.0001, 0.02) if setpoints is None else setpoints:
+        v_terms = np.concatenate(
+            [
+                _pid_terms(np.where(f.visible, setpoint - f.box_height, 0.0), f, integral_limit)
+                for f, _ in episodes
+            ]
+        )
+        k_v = _l1_fit(v_terms[visible], expert[visible, 0])
+        mae = float(np.abs(np.clip(v_terms[visible] @ k_v, -v_max, v_max) - expert[visible, 0]).mean())
+        if mae < best[0]:
+            best = (mae, float(setpoint), k_v)
+    _, setpoint, k_v = best
+    return PidGains(
+        kp_omega=float(k_omega[0]),
+        ki_omega=float(k_omega[1]),
+        kd_omega=float(k_omega[2]),
+        kp_v=float(k_v[0]),
+        ki_v=float(k_v[1]),
+        kd_v=float(k_v[2]),
+        height_setpoint=setpoint,
+        integral_limit=integral_limit,
+        v_max_mps=v_max,
+        omega_max_rps=omega_max,
+    )
