@@ -11,7 +11,9 @@ Two errors drive two PID controllers:
 ``u = kp * e + ki * I + kd * D`` with ``I`` the error integrated over time (clamped to
 ``integral_limit``, reset while the person is not seen) and ``D`` its finite difference between
 consecutive frames with a detection. While no person is seen the command is zero. Outputs are
-clamped to the largest |v| and |omega| of the training split.
+clamped to 1.25 times the largest |v| and |omega| of the training split (the robot's own limits
+are not in the data; the margin keeps a fast test episode from being clipped at the training
+split's fastest moment).
 
 "Tuned on the training split": for a fixed ``h_set`` the command is linear in the three gains,
 so they are fitted by least absolute deviations (iteratively reweighted least squares) against
@@ -104,7 +106,8 @@ class HogDetector:
 
     Args:
         upscale: images are enlarged by this factor first, since the detector's window is 128
-            pixels tall and a person at 180x320 often is not.
+            pixels tall and a person at 180x320 often is not (more where the image would
+            otherwise be smaller than one window).
         hit_threshold: SVM score a window must exceed.
         min_weight: a detection weaker than this counts as none.
     """
@@ -125,9 +128,11 @@ class HogDetector:
 
     def detect(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
         """The strongest person box in one RGB image, (4,), NaN when none."""
-        image: npt.NDArray[Any] = rgb
-        if self.upscale != 1.0:
-            image = cv2.resize(rgb, None, fx=self.upscale, fy=self.upscale, interpolation=cv2.INTER_LINEAR)
+        # The image must hold at least one 64x128 window (OpenCV crashes on smaller ones).
+        scale = max(self.upscale, 128 / rgb.shape[0], 64 / rgb.shape[1])
+        image: npt.NDArray[Any] = np.ascontiguousarray(rgb)
+        if scale != 1.0:
+            image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
         found, weights = self._hog.detectMultiScale(
             image, hitThreshold=self.hit_threshold, winStride=(8, 8), padding=(8, 8), scale=1.05
         )
@@ -136,7 +141,7 @@ class HogDetector:
         best = int(np.argmax(np.asarray(weights).reshape(-1)))
         if float(np.asarray(weights).reshape(-1)[best]) < self.min_weight:
             return np.full(4, np.nan)
-        x, y, w, h = (float(v) / self.upscale for v in found[best])
+        x, y, w, h = (float(v) / scale for v in found[best])
         return np.array([x, y, x + w, y + h])
 
     def boxes(self, episode: ef.open_episode) -> BoxArray:
@@ -328,6 +333,7 @@ def tune_pid(
     *,
     integral_limit: float = 1.0,
     setpoints: npt.NDArray[np.float64] | None = None,
+    limit_margin: float = 1.25,
 ) -> PidGains:
     """Fit the gains and the distance set point to the expert's actions (module docstring).
 
@@ -336,6 +342,7 @@ def tune_pid(
             are ignored).
         integral_limit: clamp of the integrators, error-seconds.
         setpoints: candidate box-height set points (default 0.02 .. 1.00 in steps of 0.02).
+        limit_margin: the output limits are the training split's largest |v| and |omega| times this.
     """
     if not episodes:
         msg = "no training episodes to tune the PID gains on"
@@ -347,8 +354,8 @@ def tune_pid(
         found = int(visible.sum())
         msg = f"only {found} training frames with a detected person and a known action: cannot tune PID"
         raise PolicyError(msg)
-    v_max = float(np.abs(expert[known, 0]).max())
-    omega_max = float(np.abs(expert[known, 1]).max())
+    v_max = float(np.abs(expert[known, 0]).max()) * limit_margin
+    omega_max = float(np.abs(expert[known, 1]).max()) * limit_margin
     omega_terms = np.concatenate([_pid_terms(f.heading_error, f, integral_limit) for f, _ in episodes])
     k_omega = _l1_fit(omega_terms[visible], expert[visible, 1])
     best: tuple[float, float, npt.NDArray[np.float64]] = (math.inf, 0.0, np.zeros(3))

@@ -71,6 +71,7 @@ class ExportedPolicy(nn.Module):
         self.model = model.eval()
         self.uses_rgb = model.config.uses_rgb
         self.uses_events = model.config.uses_events
+        self.eval()
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         """``(rgb uint8 (1,H,W,3))?, (events uint16 (1,H,W,2))?`` -> ``action`` float32 (1, 2)."""
