@@ -49,6 +49,16 @@ __all__ = ["main", "measure_inference", "measure_training"]
 BACKENDS = ("eager", "channels_last", "onnx")
 
 
+def _load() -> str:
+    """The 1-minute load average: how busy the machine was (figures on a shared one vary)."""
+    import os  # noqa: PLC0415
+
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except OSError:
+        return "unknown"
+
+
 def _machine() -> str:
     import os  # noqa: PLC0415
     import platform  # noqa: PLC0415
@@ -131,8 +141,13 @@ def measure_training(
     steps: int,
     repeats: int,
     num_workers: int,
-) -> float:
-    """Training samples/s of one variant (best of ``repeats`` runs of ``steps`` steps)."""
+) -> dict[str, float]:
+    """Training samples/s of one variant, best of ``repeats`` runs of ``steps`` steps each.
+
+    Returns:
+        ``{"loader": ..., "compute": ...}``: whole steps fed by the DataLoader, and the same steps
+        on one batch already in memory (the model's own ceiling).
+    """
     torch.manual_seed(0)
     config = PolicyConfig(
         modality=modality,  # type: ignore[arg-type]
@@ -144,34 +159,46 @@ def measure_training(
     model = ENPPolicy(config).to(device).use_channels_last(True)
     data = dataset.view(uses_rgb=config.uses_rgb, uses_events=config.uses_events)
     if cached:
-        data = dataset.with_rgb_features(compute_rgb_features(model, dataset, device=device))
+        data = data.with_rgb_features(compute_rgb_features(model, data, device=device))
     optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=2e-4, weight_decay=3e-4)
     amp = device.type == "cuda"
-    best = 0.0
+    model.train()
+
+    def step(batch: dict[str, torch.Tensor]) -> int:
+        on_device = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+        with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=amp):
+            loss, _ = model(on_device)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        return len(batch["action"])
+
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    best = {"loader": 0.0, "compute": 0.0}
     for repeat in range(repeats):
         sampler = ShardedBatchSampler(
             len(data), global_batch_size=batch_size, seed=repeat, max_batches=steps + 1
         )
         loader = DataLoader(data, batch_sampler=sampler, num_workers=num_workers, pin_memory=amp)
-        model.train()
-        started = 0.0
-        samples = 0
+        started, samples = 0.0, 0
+        first: dict[str, torch.Tensor] = {}
         for index, batch in enumerate(loader):
-            if index == 1:  # the first step warms up (allocations, worker start)
-                if device.type == "cuda":
-                    torch.cuda.synchronize()
+            if index == 0:  # the first step warms up (allocations, worker start)
+                first = batch
+                step(batch)
+                sync()
                 started = time.perf_counter()
-            on_device = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-            with torch.autocast(device_type="cuda", dtype=torch.bfloat16, enabled=amp):
-                loss, _ = model(on_device)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            if index >= 1:
-                samples += len(batch["action"])
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        best = max(best, samples / (time.perf_counter() - started))
+                continue
+            samples += step(batch)
+        sync()
+        best["loader"] = max(best["loader"], samples / (time.perf_counter() - started))
+        started = time.perf_counter()
+        samples = sum(step(first) for _ in range(steps))
+        sync()
+        best["compute"] = max(best["compute"], samples / (time.perf_counter() - started))
     return best
 
 
@@ -203,9 +230,9 @@ def _inference_report(
     return latency
 
 
-def _training_report(args: argparse.Namespace, variants: tuple[str, ...]) -> dict[str, float]:
+def _training_report(args: argparse.Namespace, variants: tuple[str, ...]) -> dict[str, dict[str, float]]:
     device = torch.device(args.device)
-    training: dict[str, float] = {}
+    training: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as scratch:
         path = Path(scratch) / "bench.h5"
         frames = args.batch_size * (args.train_steps + 1) + 1
@@ -230,7 +257,8 @@ def _training_report(args: argparse.Namespace, variants: tuple[str, ...]) -> dic
         f"\nTraining on {device}, batch {args.batch_size}, samples/s (best of {args.train_repeats} x "
         f"{args.train_steps} steps, DataLoader from an HDF5 episode, {args.num_workers} worker(s))"
     )
-    print(_table(["variant", "samples/s"], [[k, f"{v:.1f}"] for k, v in training.items()]))
+    rows = [[k, f"{v['loader']:.1f}", f"{v['compute']:.1f}"] for k, v in training.items()]
+    print(_table(["variant", "samples/s (DataLoader)", "samples/s (batch in memory)"], rows))
     return training
 
 
@@ -276,11 +304,16 @@ def main(argv: list[str] | None = None) -> int:
         "threads": args.threads,
         "input": [args.height, args.width],
     }
-    print(f"machine: {results['machine']}; {args.threads} threads; input {args.height}x{args.width}")
+    print(
+        f"machine: {results['machine']}; {args.threads} threads; input {args.height}x{args.width}; "
+        f"load average {_load()} at the start"
+    )
     if not args.skip_inference:
         results["inference_ms"] = _inference_report(args, variants, backends)
     if not args.skip_training:
         results["training_samples_per_s"] = _training_report(args, variants)
+    results["load_average_end"] = _load()
+    print(f"\nload average {results['load_average_end']} at the end (other processes share these CPUs)")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import torch
 from tqdm import tqdm
 
 from enavi_policy.baseline import (
@@ -466,8 +467,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--progress", action="store_true", help="progress bars even when stderr is no terminal"
     )
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     progress = bool(args.progress or sys.stderr.isatty())
+    if args.threads is not None:
+        torch.set_num_threads(max(1, args.threads))
     if not args.checkpoint and not args.baseline:
         parser.error("give at least one --checkpoint or --baseline detector-pid")
     if args.report.exists() and not args.overwrite:

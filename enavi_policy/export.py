@@ -16,6 +16,13 @@ Before the file is put in place the export is checked: on fixed random observati
 realistic event counts, plus all-zero and saturated ones) ONNX Runtime's (or TorchScript's)
 output must equal eager torch's within 1e-4 (max abs difference); otherwise nothing is written
 and the command fails with the measured difference. The policy node then needs only onnxruntime.
+
+The authors' released state_dicts become checkpoints first::
+
+    enavi-export import-authors --state-dict enp_fusion.pt --action-scale 0.35 1.0 --out CKPT
+
+(:func:`enavi_policy.checkpoint.load_authors_state_dict` documents the layout it assumes; every
+key must match, and the ones that do not are named.)
 """
 
 from __future__ import annotations
@@ -36,7 +43,13 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
-from enavi_policy.checkpoint import checkpoint_sha256, load_model, resolve_checkpoint
+from enavi_policy.checkpoint import (
+    checkpoint_sha256,
+    load_authors_state_dict,
+    load_model,
+    resolve_checkpoint,
+    save_checkpoint,
+)
 from enavi_policy.configuration import software_version
 from enavi_policy.errors import PolicyError
 from enavi_policy.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
@@ -232,7 +245,10 @@ def export_torchscript(checkpoint: Path | str, out: Path | str, *, overwrite: bo
 
 @command("enavi-export")
 def main(argv: list[str] | None = None) -> int:
-    """Export a checkpoint for the robot; see the module docstring."""
+    """Export a checkpoint for the robot (or ``import-authors``); see the module docstring."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "import-authors":
+        return _import_authors(argv[1:])
     parser = argparse.ArgumentParser(
         prog="enavi-export", description="Export an ENP checkpoint (batch 1, raw rows in)."
     )
@@ -240,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
     parser.add_argument("--out", type=Path, required=True, help="the file to write (.onnx / .pt)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing file")
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
     if args.out.exists() and not args.overwrite:
         msg = f"{args.out} exists already (use --overwrite to replace it)"
         raise PolicyError(msg)
@@ -248,6 +264,40 @@ def main(argv: list[str] | None = None) -> int:
     worst = exporter(args.checkpoint, args.out, overwrite=args.overwrite)
     opset = f", opset {ONNX_OPSET}" if args.format == "onnx" else ""
     print(f"{args.out}: {args.format}{opset}, max abs difference to torch {worst:.2g}")
+    return 0
+
+
+def _import_authors(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="enavi-export import-authors",
+        description="Turn one of the authors' released state_dicts into an eNavi checkpoint folder.",
+    )
+    parser.add_argument(
+        "--state-dict", type=Path, required=True, help=".pt/.pth (weights_only) or .safetensors"
+    )
+    parser.add_argument(
+        "--action-scale",
+        type=float,
+        nargs=2,
+        required=True,
+        metavar=("V_MAX_MPS", "OMEGA_MAX_RPS"),
+        help="what the model's tanh output is multiplied by (the file does not say)",
+    )
+    parser.add_argument("--input-size", type=int, nargs=2, default=(180, 320), metavar=("HEIGHT", "WIDTH"))
+    parser.add_argument("--out", type=Path, required=True, help="the checkpoint folder to write")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+    args = parser.parse_args(argv)
+    model, report = load_authors_state_dict(
+        args.state_dict,
+        action_scale=(args.action_scale[0], args.action_scale[1]),
+        input_size=(args.input_size[0], args.input_size[1]),
+    )
+    save_checkpoint(
+        args.out, model, overwrite=args.overwrite, metrics={"imported_from": str(args.state_dict)}
+    )
+    renamed = f", {len(report.renamed)} renamed" if report.renamed else ""
+    filled = f", {len(report.filled)} BatchNorm counters filled" if report.filled else ""
+    print(f"{args.out}: ENP-{report.modality}, {len(report.matched)} keys matched{renamed}{filled}")
     return 0
 
 

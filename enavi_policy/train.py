@@ -830,6 +830,11 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--progress", action="store_true", help="progress bars even when stderr is no terminal"
     )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="torch threads per process (default: torch's; 1 is faster on a busy machine)",
+    )
 
 
 _TRAIN_FLAGS = (
@@ -878,7 +883,13 @@ def _input_size_of(data_dir: Path, split: str) -> dict[str, int]:
     return {"input_height": header.height, "input_width": header.width}
 
 
-def _progress(args: argparse.Namespace) -> bool:
+def _runtime_flags(args: argparse.Namespace) -> bool:
+    """Apply --threads; return whether to show progress bars."""
+    if args.threads is not None:
+        if args.threads < 1:
+            msg = f"--threads {args.threads}: must be at least 1"
+            raise PolicyError(msg)
+        torch.set_num_threads(args.threads)
     return bool(args.progress or sys.stderr.isatty())
 
 
@@ -910,7 +921,7 @@ def main(argv: list[str] | None = None) -> int:
         train_config,
         resume=args.resume,
         overwrite=args.overwrite,
-        progress=_progress(args),
+        progress=_runtime_flags(args),
         explicit_train_fields=explicit,
     )
     return 0
@@ -942,7 +953,7 @@ def _sweep_main(argv: list[str]) -> int:
         modalities=modalities,
         model_config=model_config,
         train_config=train_config,
-        progress=_progress(args),
+        progress=_runtime_flags(args),
     )
     print((Path(args.out) / "table2.md").read_text(encoding="utf-8"), end="")
     return 0 if results else 1

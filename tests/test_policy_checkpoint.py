@@ -21,6 +21,7 @@ from enavi_policy.checkpoint import (
 )
 from enavi_policy.configuration import MODALITIES, PolicyConfig, TrainConfig
 from enavi_policy.errors import PolicyError
+from enavi_policy.export import main as export_main
 from enavi_policy.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
 
 H, W = 48, 64
@@ -155,8 +156,15 @@ def test_authors_state_dict_loads_with_every_key_matched(tmp_path: Path) -> None
     assert report.filled and all(k.endswith("num_batches_tracked") for k in report.filled)
     batch = _batch_tensors(2)
     torch.testing.assert_close(loaded.select_action(batch), model.select_action(batch), rtol=0, atol=0)
-    save_checkpoint(tmp_path / "imported", loaded)
-    assert load_policy(tmp_path / "imported").modality == "fusion"
+    argv = ["import-authors", "--state-dict", str(path), "--action-scale", "0.4", "0.9"]
+    argv += ["--input-size", str(H), str(W), "--out", str(tmp_path / "imported")]
+    assert export_main(argv) == 0
+    imported = load_policy(tmp_path / "imported")
+    assert imported.modality == "fusion"
+    np.testing.assert_array_equal(
+        imported.predict(batch[OBS_RGB][0].numpy(), batch[OBS_EVENTS][0].numpy()),
+        model.select_action({k: v[:1] for k, v in batch.items()})[0].numpy(),
+    )
 
 
 def test_authors_state_dict_mismatches_are_named() -> None:

@@ -124,4 +124,4 @@ def test_bench_prints_both_tables(capsys: pytest.CaptureFixture[str]) -> None:
     assert bench_main(argv) == 0
     out = capsys.readouterr().out
     assert "| variant | eager | channels_last |" in out and "| event |" in out
-    assert "| variant | samples/s |" in out
+    assert "| variant | samples/s (DataLoader) | samples/s (batch in memory) |" in out
