@@ -6,7 +6,8 @@
 
 Inference: batch 1 at the full input size, per variant (RGB, Event, Fusion) and backend:
 ``eager`` (torch, NCHW), ``channels_last`` (torch, channels-last convolutions) and ``onnx``
-(ONNX Runtime on the file ``enavi-export`` writes, preprocessing included). The backends are
+(ONNX Runtime on the file ``enavi-export`` writes, preprocessing included, intra-op spinning off as
+``enavi-policy-node`` runs it). The backends are
 timed round-robin, one call each in turn, so that load from other processes on a shared machine
 falls on all of them alike; the table gives the best and the median of ``--repeats`` calls and
 the spread (median / best - 1) as the noise figure.
@@ -110,6 +111,7 @@ def measure_inference(
             options = onnxruntime.SessionOptions()
             options.intra_op_num_threads = threads
             options.inter_op_num_threads = 1
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # as the node runs it
             session = onnxruntime.InferenceSession(
                 str(Path(scratch) / "policy.onnx"), options, providers=["CPUExecutionProvider"]
             )

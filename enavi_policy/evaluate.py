@@ -176,27 +176,41 @@ def baseline_method(
     yolo_weights: Path | str = "yolov8n.pt",
     device: str = "cpu",
     progress: bool = False,
+    warn: Callable[[str], None] | None = None,
 ) -> Method:
-    """The detector+PID baseline with its gains tuned on the ``train`` episodes."""
+    """The detector+PID baseline with its gains tuned on the ``train`` episodes.
+
+    A detector that (almost) never finds the person in the training frames leaves nothing to tune
+    on: then the baseline is reported as what it would do on the robot, stand still, with a
+    warning and ``untuned`` in the report, rather than failing the whole evaluation.
+    """
     detector = make_detector(detector_name, yolo_weights=yolo_weights, device=device)
     tuning = []
     for ref in tqdm(train, desc=f"tuning PID ({detector_name})", disable=not progress, leave=False):
         boxes, t_s, width, height = detect_episode(detector, ref.path)
         tuning.append((pid_features(boxes, t_s, width, height), _read_rows(ref.path, ef.ACTION)))
-    gains = tune_pid(tuning)
-    detected = float(np.mean(np.concatenate([f.visible for f, _ in tuning])))
+    detected = float(np.mean(np.concatenate([f.visible for f, _ in tuning]))) if tuning else 0.0
+    details: dict[str, Any] = {"detector": detector_name, "train_detection_rate": detected}
+    label = {"hog": "HOG", "yolo": "YOLOv8n", "oracle": "Oracle"}[detector_name]
+    try:
+        gains = tune_pid(tuning)
+        name = f"{label} + PID"
+    except PolicyError as error:
+        (warn or _warn)(f"{label} + PID is untuned and stands still: {error}")
+        gains = PidGains(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+        name = f"{label} + PID (untuned)"
+        details["untuned"] = str(error)
+    details["gains"] = dataclasses.asdict(gains)
 
     def predict(path: Path) -> npt.NDArray[np.float32]:
         boxes, t_s, width, height = detect_episode(detector, path)
         return pid_actions(pid_features(boxes, t_s, width, height), gains)
 
-    label = {"hog": "HOG", "yolo": "YOLOv8n", "oracle": "Oracle"}[detector_name]
-    return Method(
-        f"{label} + PID",
-        "RGB" if detector_name != "oracle" else "ground truth",
-        predict,
-        {"detector": detector_name, "gains": dataclasses.asdict(gains), "train_detection_rate": detected},
-    )
+    return Method(name, "RGB" if detector_name != "oracle" else "ground truth", predict, details)
+
+
+def _warn(line: str) -> None:
+    print(f"enavi-eval: warning: {line}", file=sys.stderr)
 
 
 def select_episodes(data_dir: Path, manifest_split: str, part: str) -> list[EpisodeRef]:

@@ -240,3 +240,14 @@ def test_hog_runs_over_an_episode(tmp_path: Path) -> None:
     boxes, t_s, width, height = detect_episode(HogDetector(), path)
     assert boxes.shape == (3, 4) and (width, height) == (W, H)
     assert t_s == pytest.approx([0.0, 1 / 30, 2 / 30], abs=1e-6)
+
+
+def test_a_detector_that_never_fires_gives_an_untuned_standing_baseline(data: Path) -> None:
+    warnings: list[str] = []
+    train = split_episodes(data, "single_normal", "train")
+    method = baseline_method("hog", train, warn=warnings.append)  # HOG sees no person in a blob
+    assert method.name == "HOG + PID (untuned)"
+    assert method.details["train_detection_rate"] == 0.0
+    assert len(warnings) == 1 and "stands still" in warnings[0]
+    test = split_episodes(data, "single_normal", "test_normal")[0]
+    assert not method.predict(test.path).any()
