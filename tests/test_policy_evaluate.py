@@ -26,7 +26,7 @@ from enavi_policy.baseline import (
 from enavi_policy.configuration import PolicyConfig, TrainConfig
 from enavi_policy.data import split_episodes
 from enavi_policy.errors import PolicyError
-from enavi_policy.evaluate import gains_from_report, mae, main
+from enavi_policy.evaluate import baseline_method, gains_from_report, mae, main
 from enavi_policy.synthetic import (
     BLOB_GAIN_OMEGA_RPS,
     BLOB_GAIN_V_MPS,
