@@ -125,6 +125,9 @@ _ROW_DTYPES: dict[str, tuple[tuple[int, ...], Any]] = {
 }
 
 
+_FLUSH_ROWS = 32  # rows buffered between writes
+
+
 class EpisodeError(EnaviError):
     """An episode file that is missing, incomplete, of another format, or being written wrongly."""
 
@@ -208,6 +211,9 @@ class EpisodeWriter:
         self._rows = 0
         self._stack = ExitStack()
         self._file: h5py.File | None = None
+        self._datasets: dict[str, h5py.Dataset] = {}
+        self._buffer: dict[str, list[npt.NDArray[Any]]] = {}
+        self._written = 0  # rows flushed to the file
 
     def __enter__(self) -> EpisodeWriter:
         """Open the temporary file and create the datasets."""
@@ -222,19 +228,24 @@ class EpisodeWriter:
             **_ROW_DTYPES,
         }
         for key, (row_shape, dtype) in shapes.items():
-            self._create(self._file, key, row_shape, dtype, compress=len(row_shape) >= 2)
+            self._datasets[key] = self._create(
+                self._file, key, row_shape, dtype, compress=len(row_shape) >= 2
+            )
         if self._ground_truth:
             group = self._file.create_group(GROUND_TRUTH)
             for key, (row_shape, dtype) in self._ground_truth.items():
-                self._create(group, key, row_shape, dtype, compress=False)
+                self._datasets[f"{GROUND_TRUTH}/{key}"] = self._create(
+                    group, key, row_shape, dtype, compress=False
+                )
+        self._buffer = {key: [] for key in self._datasets}
         return self
 
     @staticmethod
     def _create(
         parent: h5py.Group, key: str, row_shape: tuple[int, ...], dtype: Any, *, compress: bool
-    ) -> None:
+    ) -> h5py.Dataset:
         options = _compression() if compress else {}
-        parent.create_dataset(
+        return parent.create_dataset(
             key,
             shape=(0, *row_shape),
             maxshape=(None, *row_shape),
@@ -274,23 +285,36 @@ class EpisodeWriter:
             FRAME_INDEX: frame_index,
             FLAGS: flags,
         }
-        for key, value in row.items():
-            self._append_row(self._file[key], key, value)
         gt = ground_truth or {}
         if set(gt) != set(self._ground_truth):
             msg = f"ground-truth keys {sorted(gt)} do not match the declared {sorted(self._ground_truth)}"
             raise EpisodeError(msg)
-        for key, value in gt.items():
-            self._append_row(self._file[GROUND_TRUTH][key], key, value)
+        row.update({f"{GROUND_TRUTH}/{key}": value for key, value in gt.items()})
+        arrays = {key: self._checked_row(key, value) for key, value in row.items()}
+        for key, array in arrays.items():
+            self._buffer[key].append(array)
         self._rows += 1
+        if self._rows - self._written >= _FLUSH_ROWS:
+            self._flush()
 
-    def _append_row(self, dataset: h5py.Dataset, key: str, value: npt.ArrayLike) -> None:
+    def _checked_row(self, key: str, value: npt.ArrayLike) -> npt.NDArray[Any]:
+        dataset = self._datasets[key]
         array = np.asarray(value)
         if array.shape != dataset.shape[1:]:
             msg = f"{key}: row of shape {array.shape}, the format wants {dataset.shape[1:]}"
             raise EpisodeError(msg)
-        dataset.resize(self._rows + 1, axis=0)
-        dataset[self._rows] = array
+        return array
+
+    def _flush(self) -> None:
+        """Write the buffered rows (rows are buffered so that h5py is called once per block)."""
+        count = self._rows - self._written
+        if count == 0:
+            return
+        for key, dataset in self._datasets.items():
+            dataset.resize(self._rows, axis=0)
+            dataset[self._written : self._rows] = np.stack(self._buffer[key])
+            self._buffer[key].clear()
+        self._written = self._rows
 
     @property
     def rows(self) -> int:
@@ -300,6 +324,10 @@ class EpisodeWriter:
     def set_repairs(self, repairs: Mapping[str, Any]) -> None:
         """Record the sync's repair counts (known only at the end of an episode)."""
         self._attrs["repairs"] = dict(repairs)
+
+    def set_attrs(self, **attrs: Any) -> None:
+        """Set root attributes known only at the end (e.g. ``sync_mode``, ``homography``)."""
+        self._attrs.update(attrs)
 
     def __exit__(
         self,
@@ -311,6 +339,7 @@ class EpisodeWriter:
         assert self._file is not None
         try:
             if exc_type is None:
+                self._flush()
                 self._write_attrs(self._file)
         finally:
             self._file.close()

@@ -42,6 +42,8 @@ class SyncParams:
         window_mode: ``between_triggers`` (the paper's (t_{i-1}, t_i]) or ``fixed_duration``
             ((t_i - fixed_window_us, t_i], never reaching back before the previous window's end).
         fixed_window_us: window length in ``fixed_duration`` mode, µs.
+        max_window_us: a window never reaches back further than this (the first window, a
+            window after a long camera gap); older events are left out and counted.
         trigger_edge: which trigger edge marks a frame (``rising``: exposure start).
         trigger_channel: EXT_TRIGGER channel id of the camera trigger (0 on the EVK4).
         min_trigger_interval_us: an edge closer than this to the previous one is a duplicate.
@@ -74,6 +76,7 @@ class SyncParams:
     homography_file: str = ""
     window_mode: str = "between_triggers"
     fixed_window_us: int = 33_333
+    max_window_us: int = 1_000_000
     trigger_edge: str = "rising"
     trigger_channel: int = 0
     min_trigger_interval_us: int = 5_000
@@ -99,6 +102,7 @@ class SyncParams:
             "output_width",
             "output_height",
             "fixed_window_us",
+            "max_window_us",
             "min_trigger_interval_us",
             "match_tolerance_us",
             "clock_bucket_us",
