@@ -59,15 +59,27 @@ class WindowAverager:
         empty_rule: ``"interpolate"`` (odometry) or ``"hold"`` (commands).
         max_gap_ns: for ``interpolate``, the largest gap between the neighbouring samples.
         hold_ns: for ``hold``, the oldest a held sample may be at the window's end.
+        max_samples: samples kept at most (the oldest go first, counted in ``overflowed``), so
+            that a stream whose windows never come cannot grow without bound.
     """
 
-    def __init__(self, *, empty_rule: str, max_gap_ns: int = 100_000_000, hold_ns: int = 600_000_000) -> None:
+    def __init__(
+        self,
+        *,
+        empty_rule: str,
+        max_gap_ns: int = 100_000_000,
+        hold_ns: int = 600_000_000,
+        max_samples: int = 10_000,
+    ) -> None:
         if empty_rule not in (EMPTY_INTERPOLATE, EMPTY_HOLD):
             msg = f"empty_rule must be {EMPTY_INTERPOLATE!r} or {EMPTY_HOLD!r}, not {empty_rule!r}"
             raise ValueError(msg)
         self._rule = empty_rule
         self._max_gap_ns = max_gap_ns
         self._hold_ns = hold_ns
+        self._max_samples = max_samples
+        self.overflowed = 0
+        """Samples forgotten because ``max_samples`` were held."""
         self._times: list[int] = []
         self._values: list[tuple[float, float]] = []
         self.received = 0
@@ -84,6 +96,11 @@ class WindowAverager:
             return False
         self._times.append(t_host_ns)
         self._values.append((float(linear_mps), float(angular_rps)))
+        if len(self._times) > self._max_samples:
+            drop = len(self._times) - self._max_samples // 2
+            del self._times[:drop]
+            del self._values[:drop]
+            self.overflowed += drop
         return True
 
     @property

@@ -18,7 +18,15 @@ import yaml
 
 from enavi_sync.cli import EnaviError
 
-__all__ = ["OUTPUT_KEYS", "SyncError", "SyncParams", "load_params_file"]
+__all__ = [
+    "NODE_PARAMETERS",
+    "OUTPUT_KEYS",
+    "NodeParams",
+    "SyncError",
+    "SyncParams",
+    "field_descriptions",
+    "load_params_file",
+]
 
 
 class SyncError(EnaviError):
@@ -176,6 +184,50 @@ OUTPUT_KEYS = tuple(
 """Keys of :class:`SyncParams` that change the synchronized rows (topics and policies do not)."""
 
 
+@dataclasses.dataclass(frozen=True)
+class NodeParams:
+    """The node's own parameters (the sync parameters are :class:`SyncParams`).
+
+    Attributes:
+        observation_topic: where observations are published.
+        odom_timeout_s: how long after a window's end a frame waits for odometry (late-odometry policy).
+        expire_period_s: how often late frames are looked for.
+        diagnostics_period_s: how often ``/diagnostics`` is published.
+        events_qos_depth: queue depth of the best-effort event subscription (packets).
+        image_qos_depth: queue depth of the best-effort image subscription (frames).
+        event_width: event sensor width; 0: from the packets.
+        event_height: event sensor height; 0: from the packets.
+    """
+
+    observation_topic: str = "/enavi/observation"
+    odom_timeout_s: float = 0.1
+    expire_period_s: float = 0.01
+    diagnostics_period_s: float = 1.0
+    events_qos_depth: int = 1000
+    image_qos_depth: int = 10
+    event_width: int = 0
+    event_height: int = 0
+
+    def __post_init__(self) -> None:
+        """Refuse a bad value, naming the parameter."""
+        for name in ("odom_timeout_s", "expire_period_s", "diagnostics_period_s"):
+            if getattr(self, name) <= 0:
+                msg = f"parameter {name} = {getattr(self, name)} must be positive"
+                raise SyncError(msg)
+        for name in ("events_qos_depth", "image_qos_depth"):
+            if getattr(self, name) < 1:
+                msg = f"parameter {name} = {getattr(self, name)} must be at least 1"
+                raise SyncError(msg)
+        width, height = self.event_width, self.event_height
+        if (width == 0) != (height == 0) or min(width, height) < 0:
+            msg = f"parameters event_width, event_height = {width}, {height}: both 0 or both positive"
+            raise SyncError(msg)
+
+
+NODE_PARAMETERS = tuple(field.name for field in dataclasses.fields(NodeParams))
+"""Keys of ``params/sync.yaml`` that belong to the node, not to the synchronizer."""
+
+
 def _coerce(value: Any, kind: type) -> Any:
     if kind is bool or isinstance(value, bool):
         if not isinstance(value, bool):
@@ -194,12 +246,12 @@ def _coerce(value: Any, kind: type) -> Any:
     raise TypeError(kind)
 
 
-def load_params_file(path: Path | str, *, ignore: tuple[str, ...] = ()) -> SyncParams:
+def load_params_file(path: Path | str, *, ignore: tuple[str, ...] = NODE_PARAMETERS) -> SyncParams:
     """Read the sync parameters from a ROS parameter file (``/**: ros__parameters:``) or a flat YAML.
 
     Args:
         path: the YAML file, e.g. ``params/sync.yaml``.
-        ignore: keys in the file that belong to something else (the node's own keys), skipped.
+        ignore: keys in the file that belong to something else (by default the node's own keys).
 
     Raises:
         SyncError: the file is missing, not YAML, or holds an unknown or bad parameter.
@@ -230,3 +282,25 @@ def load_params_file(path: Path | str, *, ignore: tuple[str, ...] = ()) -> SyncP
         if not candidate.exists() and (path.parent / candidate).exists():
             params = dataclasses.replace(params, homography_file=str(path.parent / candidate))
     return params
+
+
+def field_descriptions(cls: type) -> dict[str, str]:
+    """Each attribute's description from a Google-style class docstring (for ROS parameter descriptors)."""
+    descriptions: dict[str, str] = {}
+    lines = (cls.__doc__ or "").splitlines()
+    try:
+        start = next(i for i, line in enumerate(lines) if line.strip() == "Attributes:")
+    except StopIteration:
+        return descriptions
+    current = ""
+    for line in lines[start + 1 :]:
+        stripped = line.strip()
+        if not stripped:
+            break
+        name, colon, text = stripped.partition(": ")
+        if colon and name.isidentifier() and len(line) - len(line.lstrip()) <= 8:
+            current = name
+            descriptions[current] = text
+        elif current:
+            descriptions[current] += " " + stripped
+    return descriptions
