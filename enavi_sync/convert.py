@@ -106,8 +106,16 @@ def _ground_truth_row(truth: Any, frame: SyncedFrame, sx: float, sy: float) -> d
     visible = bool(truth.person_visible[row])
     bbox = truth.person_bbox_event_px[row].astype(np.float64)
     if visible and np.all(np.isfinite(bbox)):
-        # Box edges in sensor pixels -> output pixels (edges scale; centres would also shift).
-        bbox_out = np.array([bbox[0] * sx, bbox[1] * sy, bbox[2] * sx, bbox[3] * sy], np.float32)
+        # Corner pixel centres in sensor pixels -> output pixels (rgb.event_to_output's binning).
+        bbox_out = np.array(
+            [
+                bbox[0] * sx + 0.5 * sx - 0.5,
+                bbox[1] * sy + 0.5 * sy - 0.5,
+                bbox[2] * sx + 0.5 * sx - 0.5,
+                bbox[3] * sy + 0.5 * sy - 0.5,
+            ],
+            np.float32,
+        )
     else:
         bbox_out = np.full(4, np.nan, np.float32)
     return {

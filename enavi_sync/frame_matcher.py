@@ -22,10 +22,12 @@ transfer and jitter, a few to a few tens of ms):
   ``FLAG_AFTER_DROPPED_FRAME`` and its window reaches back to the previous kept frame, so no
   event is lost. Unused edges before the first matched frame are
   ``triggers_before_first_frame``; after the last, ``triggers_after_last_frame``.
-- **Missing edge.** With no edge near ``e_j``, the edge was lost (``interpolated_triggers``): its
-  time is the previous matched edge plus a whole number ``n`` of trigger periods (the median of
-  the last 32 edge intervals up to that edge), ``n`` the nearest to ``e_j``. ``n = 0`` means a
-  second frame for an edge already used: a duplicate frame, dropped (``duplicate_frames``).
+- **Missing edge.** With no edge near ``e_j``, the frame's edge is the previous matched edge plus
+  a whole number ``n`` of trigger periods (the median of the last 32 edge intervals up to that
+  edge), ``n`` the nearest to ``e_j``. If an unused edge lies within the tolerance of that time,
+  the frame was merely late (a USB hiccup): it is matched to it (``late_frames``). Otherwise the
+  edge was lost and its time is filled in (``interpolated_triggers``). ``n = 0`` means a second
+  frame for an edge already used: a duplicate frame, dropped (``duplicate_frames``).
   ``n > max_interpolated_periods`` (or too few edges to know the period): a host-time window.
 - **No trigger.** While no edge has been seen at all and the stream has run ``trigger_wait_s``
   past a frame's expected time, or for frames that cannot be interpolated, the window ends at the
@@ -119,6 +121,7 @@ class MatchCounts:
     dropped_frames: int = 0
     interpolated_triggers: int = 0
     host_time_windows: int = 0
+    late_frames: int = 0
     duplicate_frames: int = 0
     frames_out_of_order: int = 0
     duplicate_triggers: int = 0
@@ -226,6 +229,11 @@ class FrameMatcher:
     def pending_edges(self) -> int:
         """Edges not yet used by a frame."""
         return len(self._edges)
+
+    @property
+    def latency_ns(self) -> int | None:
+        """Median trigger-to-stamp latency of the recently matched frames (None before a match)."""
+        return self._latency_ns()
 
     @property
     def seen_edges(self) -> bool:
@@ -351,6 +359,13 @@ class FrameMatcher:
                 return _DROPPED
             if periods <= self._max_periods:
                 end_us = previous.t_sensor_us + round(periods * previous.period_us)
+                late = self._edge_near(end_us)
+                if late is not None:
+                    # The frame came later than the tolerance, but its edge is where the period
+                    # puts it: a late frame, matched.
+                    self.counts.late_frames += 1
+                    self._consume_edges_before(late)
+                    return self._matched(frame, self._edges.popleft())
                 if self._last_end_us is None or end_us > self._last_end_us:
                     # Unused edges before the filled-in one were frames lost.
                     index = 0
@@ -363,6 +378,16 @@ class FrameMatcher:
                     end_ns = fit_to_host_ns(previous.fit, end_us)
                     return self._emit(frame, end_us, end_ns, FLAG_INTERPOLATED_TRIGGER, latency_ns)
         return self._host_time(frame, expected_ns, latency_ns)
+
+    def _edge_near(self, t_sensor_us: int) -> int | None:
+        """Index of the unused edge within the tolerance of a sensor time, or None."""
+        tolerance_us = self._tolerance_ns // 1000
+        for index, edge in enumerate(self._edges):
+            if abs(edge.t_sensor_us - t_sensor_us) <= tolerance_us:
+                return index
+            if edge.t_sensor_us > t_sensor_us + tolerance_us:
+                break
+        return None
 
     def _host_time(self, frame: _Frame, expected_ns: int, latency_ns: int) -> FrameDecision | object:
         fit = self._fit_at(expected_ns + (self._tolerance_ns if self._any_edge else self._trigger_wait_ns))

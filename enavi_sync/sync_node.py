@@ -26,7 +26,7 @@ import dataclasses
 import sys
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +40,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Image
 
 from enavi_sync.episode_source import event_packet_in
@@ -209,9 +210,13 @@ class SyncNode(Node):
         """The synchronizer in use (replaced after an error)."""
         return self._sync
 
-    def _guarded(
-        self, callback: Callable[[Any, dict[str, int]], None]
-    ) -> Callable[[Any, dict[str, int]], None]:
+    def _guarded(self, callback: Callable[[Any, dict[str, int]], None]) -> Callable[[Any], None]:
+        """Wrap a callback: a :class:`SyncError` restarts the synchronizer instead of ending the node.
+
+        The wrapper takes (message, message info): rclpy passes the info (with the middleware's
+        ``received_timestamp``) to callbacks of two parameters.
+        """
+
         def run(message: Any, info: dict[str, int]) -> None:
             try:
                 callback(message, info)
@@ -221,7 +226,7 @@ class SyncNode(Node):
                 self.get_logger().error(f"synchronization restarts: {error}", throttle_duration_sec=1.0)
                 self._sync = self._new_synchronizer()
 
-        return run
+        return cast("Callable[[Any], None]", run)
 
     def _publish(self, frames: list[SyncedFrame], received_ns: int) -> None:
         for frame in frames:
@@ -338,5 +343,5 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return 0

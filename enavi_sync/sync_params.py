@@ -57,8 +57,10 @@ class SyncParams:
         min_trigger_interval_us: an edge closer than this to the previous one is a duplicate.
         frame_latency_min_us: least time from a frame's trigger edge to its host stamp; a frame
             is first matched to the latest edge at least this long before its stamp.
-        frame_latency_us: nominal trigger-to-host-stamp latency of RGB frames; used for host-time
-            windows (no trigger edges).
+        frame_latency_us: nominal trigger-to-host-stamp latency of RGB frames, relative to the
+            clock map; used for host-time windows (no trigger edges). Episodes with triggers
+            report the measured value as ``frame_latency_median_us`` in their repairs (enavi-sim:
+            about 22.3 ms: 16.7 ms exposure + 6.5 ms transfer - the packet stamps' own delay).
         match_tolerance_us: how far a frame's expected trigger time may be from an edge, µs.
         max_interpolated_periods: a missing edge is filled in from the previous edge and the
             trigger period when at most this many periods away; farther, a host-time window.
@@ -89,8 +91,8 @@ class SyncParams:
     trigger_channel: int = 0
     min_trigger_interval_us: int = 5_000
     frame_latency_min_us: int = 0
-    frame_latency_us: int = 20_000
-    match_tolerance_us: int = 10_000
+    frame_latency_us: int = 22_300
+    match_tolerance_us: int = 14_000
     max_interpolated_periods: int = 3
     trigger_wait_s: float = 1.0
     clock_bucket_us: int = 100_000

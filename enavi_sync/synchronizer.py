@@ -64,6 +64,25 @@ CLOCK_SAMPLE_PACKETS = 8
 """Every this many event packets one gives the clock map a (sensor time, stamp) pair."""
 
 _TIME_BACK_LIMIT_US = 1_000_000
+_COUNT_KEYS = (
+    "event_packets",
+    "event_packets_missing",
+    "event_packet_seq_backwards",
+    "packet_stamps_backwards",
+    "corrupt_packets",
+    "frames_out",
+    "empty_windows",
+    "events_in_windows",
+    "clipped_bins",
+    "action_mean",
+    "action_interpolated",
+    "action_none",
+    "cmd_mean",
+    "cmd_held",
+    "cmd_none",
+    "late_odometry_frames",
+    "odometry_samples_late",
+)
 _SEGMENT_MAX_US = 50_000
 _MAX_PENDING_FRAMES = 300
 
@@ -187,7 +206,7 @@ class Synchronizer:
         self._frames_fed = 0
         self.warnings: list[str] = []
         """Loud, one-line notes for the user (e.g. host-time windows); each said once."""
-        self.counts: collections.Counter[str] = collections.Counter()
+        self.counts: collections.Counter[str] = collections.Counter(dict.fromkeys(_COUNT_KEYS, 0))
         """Event-stream, label and output counts (:meth:`repairs` has everything)."""
 
     # -- properties ---------------------------------------------------------------------------
@@ -550,6 +569,9 @@ class Synchronizer:
             fit = self._clock.fit
             report["clock_drift_ppm"] = round(fit.drift_ppm, 3)
             report["clock_residual_us"] = round(fit.residual_us, 3)
+        latency = self._matcher.latency_ns
+        if latency is not None:
+            report["frame_latency_median_us"] = round(latency / 1000)
         report["sync_mode"] = self.sync_mode
         return report
 

@@ -1,0 +1,197 @@
+"""enavi-sync-node in-process: a bag played into it gives exactly enavi-convert's rows."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from enavi_sync import episode_file as ef
+from enavi_sync.convert import main as convert_main
+from enavi_sync.episode_source import open_source, raw_messages
+from enavi_sync.sync_params import SyncParams
+from enavi_sync.synthetic import EpisodeSpec, write_episode
+
+pytestmark = pytest.mark.ros
+
+OUT = (32, 24)
+
+
+def _params_file(tmp_path: Path, **values: object) -> Path:
+    path = tmp_path / "sync.yaml"
+    lines = ["/**:", "  ros__parameters:", f"    output_width: {OUT[0]}", f"    output_height: {OUT[1]}"]
+    lines += [f"    {key}: {json.dumps(value)}" for key, value in values.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+class _Player:
+    """Publishes a bag's serialized messages one at a time, /clock first, each one taken before the next."""
+
+    def __init__(self, make_node: Any, spin: Any, sync_node: Any, observations: list[Any]) -> None:
+        from enavi_msgs.msg import SyncedObservation
+        from event_camera_msgs.msg import EventPacket
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import Image
+
+        self.node = make_node("bag_player")
+        self.spin = spin
+        self.sync_node = sync_node
+        reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self.publishers = {
+            "events": self.node.create_publisher(
+                EventPacket, "/event_camera/events", qos_profile_sensor_data
+            ),
+            "image": self.node.create_publisher(Image, "/image_raw", qos_profile_sensor_data),
+            "odom": self.node.create_publisher(Odometry, "/odom", reliable),
+            "commands": self.node.create_publisher(Twist, "/commands/velocity", reliable),
+        }
+        self.clock = self.node.create_publisher(Clock, "/clock", 10)
+        self.clock_type = Clock
+        best_effort = QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(
+            SyncedObservation, "/enavi/observation", observations.append, best_effort
+        )
+        connected = spin(
+            lambda: (
+                all(p.get_subscription_count() >= 1 for p in [*self.publishers.values(), self.clock])
+                and self.sync_node.count_subscribers("/enavi/observation") >= 1
+                and self.sync_node._publisher.get_subscription_count() >= 1
+            ),
+            timeout_s=10.0,
+        )
+        assert connected, "player and node did not discover each other"
+
+    def play(self, role: str, log_ns: int, raw: bytes) -> None:
+        clock = self.clock_type()
+        clock.clock.sec, clock.clock.nanosec = divmod(log_ns, 1_000_000_000)
+        self.clock.publish(clock)
+        assert self.spin(lambda: self.sync_node.get_clock().now().nanoseconds == log_ns, timeout_s=5.0)
+        before = self.sync_node.received[role]
+        self.publishers[role].publish(bytes(raw))
+        assert self.spin(lambda: self.sync_node.received[role] > before, timeout_s=5.0), f"{role} lost"
+
+
+def test_a_bag_played_into_the_node_gives_the_converters_rows(
+    tmp_path: Path, ros_context: Any, ros_executor: Any, make_node: Any, spin: Any
+) -> None:
+    from enavi_sync.sync_node import SyncNode, observation_arrays
+
+    spec = EpisodeSpec(
+        duration_s=1.2,
+        packet_us=2_000,
+        drop_frames=frozenset({9}),
+        drop_edges=frozenset({20}),
+        drop_packets=frozenset({300}),
+        ground_truth=False,
+        seed=7,
+    )
+    write_episode(tmp_path / "bags", spec)
+    params = _params_file(tmp_path)
+    assert (
+        convert_main([str(tmp_path / "bags"), "--out", str(tmp_path / "out"), "--params", str(params)]) == 0
+    )
+
+    node = SyncNode(
+        context=ros_context,
+        cli_args=["--ros-args", "--params-file", str(params), "-p", "use_sim_time:=true"],
+    )
+    ros_executor.add_node(node)
+    observations: list[Any] = []
+    try:
+        player = _Player(make_node, spin, node, observations)
+        source = open_source(tmp_path / "bags" / spec.name, SyncParams())
+        for role, log_ns, raw, _ in raw_messages(source):
+            player.play(role, log_ns, raw)
+        spin(lambda: False, timeout_s=0.3)  # the last observations in flight
+    finally:
+        ros_executor.remove_node(node)
+        node.destroy_node()
+
+    with ef.open_episode(tmp_path / "out" / f"{spec.name}.h5") as episode:
+        rows = len(episode)
+        assert rows >= 30
+        # The node publishes a frame when the odometry after its window has come: all but the last.
+        assert rows - 2 <= len(observations) <= rows
+        for row, message in enumerate(observations):
+            rgb, events = observation_arrays(message)
+            assert message.frame_index == episode[ef.FRAME_INDEX][row]
+            assert (message.window_start_us, message.window_end_us) == tuple(episode[ef.WINDOW_US][row])
+            assert message.event_count == episode[ef.EVENT_COUNT][row]
+            np.testing.assert_array_equal(events, episode[ef.EVENTS][row])
+            np.testing.assert_array_equal(rgb, episode[ef.RGB][row])
+            action = episode[ef.ACTION][row]
+            assert message.action_known == bool(np.isfinite(action).all())
+            assert np.float32(message.action.linear.x) == action[0]
+            assert np.float32(message.action.angular.z) == action[1]
+            cmd = episode[ef.CMD][row]
+            assert message.command_known == bool(np.isfinite(cmd).all())
+            if message.command_known:
+                assert (np.float32(message.command.linear.x), np.float32(message.command.angular.z)) == tuple(
+                    cmd
+                )
+            stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+            assert stamp == episode[ef.T_HOST_NS][row]
+        flags = episode[ef.FLAGS][: len(observations)]
+        assert (flags & ef.FLAG_AFTER_DROPPED_FRAME).any() and (flags & ef.FLAG_INTERPOLATED_TRIGGER).any()
+    assert node.restarts == 0
+
+
+def test_node_publishes_diagnostics_and_refuses_bad_parameters(
+    tmp_path: Path, ros_context: Any, ros_executor: Any, make_node: Any, spin: Any
+) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from enavi_sync.sync_node import SyncNode
+    from enavi_sync.sync_params import SyncError
+
+    with pytest.raises(SyncError, match="window_mode = 'sometimes' must be one of"):
+        SyncNode(context=ros_context, cli_args=["--ros-args", "-p", "window_mode:=sometimes"])
+    node = SyncNode(
+        context=ros_context,
+        cli_args=[
+            "--ros-args",
+            "--params-file",
+            str(_params_file(tmp_path)),
+            "-p",
+            "diagnostics_period_s:=0.1",
+        ],
+    )
+    ros_executor.add_node(node)
+    received: list[Any] = []
+    listener = make_node("diagnostics_listener")
+    listener.create_subscription(DiagnosticArray, "/diagnostics", received.append, 10)
+    try:
+        assert spin(lambda: bool(received), timeout_s=5.0)
+    finally:
+        ros_executor.remove_node(node)
+        node.destroy_node()
+    status = received[-1].status[0]
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.name == "enavi_sync_node: synchronization"
+    assert values["published"] == "0" and "dropped_frames" in values and "latency_p99_ms" in values
+
+
+def test_params_file_keys_are_all_declared_and_give_the_defaults(ros_context: Any) -> None:
+    import yaml
+
+    from enavi_sync.sync_node import SyncNode
+    from enavi_sync.sync_params import NodeParams, load_params_file
+
+    path = Path(__file__).resolve().parent.parent / "params" / "sync.yaml"
+    keys = set(yaml.safe_load(path.read_text())["/**"]["ros__parameters"])
+    node = SyncNode(context=ros_context, cli_args=["--ros-args", "--params-file", str(path)])
+    try:
+        builtin = {"use_sim_time", "start_type_description_service"}
+        declared = {name for name in node._parameters if name not in builtin}
+        assert keys == declared
+        assert node.params == SyncParams() and node.node_params == NodeParams()
+    finally:
+        node.destroy_node()
+    assert load_params_file(path) == SyncParams()
