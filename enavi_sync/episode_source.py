@@ -132,8 +132,14 @@ def _open_reader(path: Path) -> Any:
     return reader
 
 
-def open_source(path: Path | str, params: SyncParams) -> EpisodeSource:
+def open_source(path: Path | str, params: SyncParams, *, need_odometry: bool | None = None) -> EpisodeSource:
     """Check an episode folder: sidecar, status, topics and their types.
+
+    Args:
+        path: the episode (bag) folder.
+        params: the sync parameters (topic names, where the sidecar gives none).
+        need_odometry: whether a missing odometry topic is an error; default: except in
+            calibration episodes.
 
     Raises:
         SyncError: unreadable bag or sidecar, a broken episode, a missing or mistyped topic.
@@ -161,7 +167,9 @@ def open_source(path: Path | str, params: SyncParams) -> EpisodeSource:
     finally:
         reader.close()
     calibration = bool(metadata.get("calibration", False))
-    required = (*_REQUIRED, "odom") if not calibration else _REQUIRED
+    if need_odometry is None:
+        need_odometry = not calibration
+    required = (*_REQUIRED, "odom") if need_odometry else _REQUIRED
     topics: dict[str, str] = {}
     missing: list[str] = []
     for role in ROLES:
