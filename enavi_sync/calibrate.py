@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from enavi_msgs_py import typestore
 from enavi_sync.cli import EnaviError, command
 from enavi_sync.episode_source import feed_message, load_ground_truth, open_source, raw_messages
 from enavi_sync.event_packet import parse_event_packet
@@ -194,8 +195,6 @@ def _collect(
     fed = 0
     for role, log_ns, raw, msgtype in messages:
         if role == "image":
-            from enavi_msgs_py import typestore
-
             message: Any = typestore().deserialize_cdr(raw, msgtype)
             rgb = image_to_rgb(
                 message.data,
@@ -230,7 +229,7 @@ def _detect(
     event_found: list[_Detection],
     rgb_found: list[_Detection],
 ) -> None:
-    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    gray = cast("npt.NDArray[np.uint8]", cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
     corners = find_corners(gray, pattern)
     if corners is not None:
         rgb_found.append(_Detection(frame.t_host_ns, corners))

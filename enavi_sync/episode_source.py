@@ -170,24 +170,7 @@ def open_source(path: Path | str, params: SyncParams, *, need_odometry: bool | N
     if need_odometry is None:
         need_odometry = not calibration
     required = (*_REQUIRED, "odom") if need_odometry else _REQUIRED
-    topics: dict[str, str] = {}
-    missing: list[str] = []
-    for role in ROLES:
-        topic = wanted[role]
-        if topic not in types:
-            if role == "commands" and "/cmd_vel" in types:
-                topic = "/cmd_vel"
-            else:
-                if role in required:
-                    present = ", ".join(sorted(types)) or "none"
-                    msg = f"{path}: no {role} topic {topic} in the bag (topics: {present})"
-                    raise SyncError(msg)
-                missing.append(role)
-                continue
-        if types[topic] != _TYPES[role]:
-            msg = f"{path}: topic {topic} is {types[topic]}, expected {_TYPES[role]}"
-            raise SyncError(msg)
-        topics[role] = topic
+    topics, missing = _resolve_topics(path, wanted, types, required)
     sensor = metadata.get("event_sensor") or {}
     event_size = None
     if isinstance(sensor, dict) and sensor.get("width") and sensor.get("height"):
@@ -203,6 +186,30 @@ def open_source(path: Path | str, params: SyncParams, *, need_odometry: bool | N
         ground_truth=ground_truth if ground_truth.is_file() else None,
         calibration=calibration,
     )
+
+
+def _resolve_topics(
+    path: Path, wanted: dict[str, str], types: dict[str, str], required: tuple[str, ...]
+) -> tuple[dict[str, str], list[str]]:
+    """Topic by role for the roles the bag has, and the optional roles it lacks."""
+    topics: dict[str, str] = {}
+    missing: list[str] = []
+    for role in ROLES:
+        topic = wanted[role]
+        if topic not in types and role == "commands" and "/cmd_vel" in types:
+            topic = "/cmd_vel"
+        if topic not in types:
+            if role in required:
+                present = ", ".join(sorted(types)) or "none"
+                msg = f"{path}: no {role} topic {topic} in the bag (topics: {present})"
+                raise SyncError(msg)
+            missing.append(role)
+            continue
+        if types[topic] != _TYPES[role]:
+            msg = f"{path}: topic {topic} is {types[topic]}, expected {_TYPES[role]}"
+            raise SyncError(msg)
+        topics[role] = topic
+    return topics, missing
 
 
 def raw_messages(source: EpisodeSource) -> Iterator[tuple[str, int, bytes, str]]:
