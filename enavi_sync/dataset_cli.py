@@ -1,0 +1,284 @@
+"""``enavi-dataset``: a synchronized dataset's splits, statistics and previews.
+
+::
+
+    enavi-dataset split DIR [--seed N] [--train-map MAP]   # re-make manifest.json's roles and splits
+    enavi-dataset stats DIR [--json]                        # episodes, frames, actions, events, repairs
+    enavi-dataset preview EPISODE.h5 --out PNG [--frames 8] [--start I] [--step K] [--overwrite]
+
+``split`` rebuilds the manifest from the episode files in ``DIR`` (every ``*.h5`` that is a complete
+episode) with the paper's four dataset variants (:mod:`enavi_sync.dataset`: 80/10/10 by episode,
+seeded, per path and lighting; test episodes never trained on in any split; low-light test
+episodes for the zero-shot study; other maps for generalization) and prints each split's sizes.
+``stats`` reads only attributes and the small per-frame datasets. ``preview`` draws, for evenly
+spaced frames of one episode, the RGB frame, the event histogram over a grey copy of it (ON red,
+OFF blue) and, below, the action labels over the whole episode with the shown frames marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from enavi_sync import dataset
+from enavi_sync import episode_file as ef
+from enavi_sync.cli import EnaviError, atomic_output, command
+
+__all__ = ["dataset_stats", "event_overlay", "main", "rebuild_manifest", "write_preview"]
+
+
+def _episode_files(folder: Path) -> list[ef.EpisodeHeader]:
+    if not folder.is_dir():
+        msg = f"{folder}: no such dataset folder"
+        raise dataset.DatasetError(msg)
+    headers = []
+    for path in sorted(folder.glob("*.h5")):
+        try:
+            headers.append(ef.read_header(path))
+        except ef.EpisodeError as error:
+            print(f"enavi-dataset: skipping {error}", file=sys.stderr)
+    if not headers:
+        msg = f"{folder}: no episode files (make them with enavi-convert)"
+        raise dataset.DatasetError(msg)
+    return headers
+
+
+def rebuild_manifest(folder: Path, *, seed: int, train_map: str | None) -> dataset.Manifest:
+    """Make and save ``folder``'s manifest from its episode files."""
+    headers = _episode_files(folder)
+    entries = [
+        dataset.EpisodeEntry(
+            name=h.episode,
+            file=h.path.name,
+            map=h.map,
+            path=h.route,
+            subject=h.subject,
+            lighting=h.lighting,
+            frames=h.frames,
+            calibration=bool(h.metadata.get("calibration", False)),
+        )
+        for h in headers
+    ]
+    known_maps = {e.map for e in entries}
+    if train_map is not None and train_map not in known_maps:
+        msg = f"--train-map {train_map!r} has no episodes (maps: {', '.join(sorted(known_maps))})"
+        raise dataset.DatasetError(msg)
+    manifest = dataset.build_manifest(entries, seed=seed, train_map=train_map)
+    dataset.save_manifest(folder, manifest)
+    return manifest
+
+
+def _split_table(manifest: dataset.Manifest) -> str:
+    frames = {e.name: e.frames for e in manifest.episodes}
+    parts = ("train", "val", "test", "test_normal", "test_low", "test_unseen_maps")
+    rows = [("split", *parts)]
+    for name, split in manifest.splits.items():
+        cells = [f"{len(split[p])} ({sum(frames[e] for e in split[p])})" for p in parts]
+        rows.append((name, *cells))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)) for row in rows]
+    return (
+        "\n".join(lines)
+        + "\n(episodes (frames)); train map "
+        + manifest.train_map
+        + f", seed {manifest.seed}"
+    )
+
+
+def _summary(values: npt.NDArray[np.float64]) -> dict[str, float]:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return {"mean": float("nan"), "std": float("nan"), "min": float("nan"), "max": float("nan")}
+    return {
+        "mean": round(float(finite.mean()), 4),
+        "std": round(float(finite.std()), 4),
+        "min": round(float(finite.min()), 4),
+        "max": round(float(finite.max()), 4),
+    }
+
+
+def dataset_stats(folder: Path) -> dict[str, Any]:
+    """Counts and distributions of a dataset folder (see the module docstring)."""
+    headers = _episode_files(folder)
+    actions, event_counts, flags, clipped = [], [], [], 0
+    repairs: Counter[str] = Counter()
+    by = {key: Counter[str]() for key in ("map", "path", "lighting", "subject", "sync_mode")}
+    duration_s = 0.0
+    for header in headers:
+        with ef.open_episode(header.path) as episode:
+            actions.append(episode[ef.ACTION][:])
+            event_counts.append(episode[ef.EVENT_COUNT][:])
+            flags.append(episode[ef.FLAGS][:])
+            clipped += int(episode[ef.CLIPPED_BINS][:].sum())
+            windows = episode[ef.WINDOW_US][:]
+            if len(windows) > 1:
+                duration_s += (windows[-1, 1] - windows[0, 1]) / 1e6
+        for key, value in (
+            ("map", header.map),
+            ("path", header.route),
+            ("lighting", header.lighting),
+            ("subject", header.subject),
+            ("sync_mode", header.sync_mode),
+        ):
+            by[key][value or "-"] += 1
+        for key, value in header.repairs.items():
+            if isinstance(value, int) and not isinstance(value, bool):
+                repairs[key] += value
+    action = np.concatenate(actions).astype(np.float64)
+    events = np.concatenate(event_counts).astype(np.float64)
+    all_flags = np.concatenate(flags)
+    flag_names = {
+        "after_dropped_frame": ef.FLAG_AFTER_DROPPED_FRAME,
+        "interpolated_trigger": ef.FLAG_INTERPOLATED_TRIGGER,
+        "host_time_window": ef.FLAG_HOST_TIME_WINDOW,
+        "empty_window": ef.FLAG_EMPTY_WINDOW,
+    }
+    keys = (
+        "dropped_frames",
+        "interpolated_triggers",
+        "late_frames",
+        "host_time_windows",
+        "duplicate_frames",
+        "event_packets_missing",
+        "corrupt_packets",
+        "late_odometry_frames",
+    )
+    return {
+        "episodes": len(headers),
+        "frames": int(action.shape[0]),
+        "duration_s": round(duration_s, 1),
+        "by": {key: dict(sorted(counter.items())) for key, counter in by.items()},
+        "action_v_mps": _summary(action[:, 0]),
+        "action_omega_rps": _summary(action[:, 1]),
+        "action_unknown_frames": int(np.count_nonzero(~np.isfinite(action).all(axis=1))),
+        "events_per_frame": _summary(events),
+        "clipped_bins": clipped,
+        "flags": {name: int(np.count_nonzero(all_flags & bit)) for name, bit in flag_names.items()},
+        "repairs": {key: repairs[key] for key in keys},
+    }
+
+
+def event_overlay(rgb: npt.NDArray[np.uint8], events: npt.NDArray[np.uint16]) -> npt.NDArray[np.uint8]:
+    """The events over a dimmed grey copy of the frame: ON red, OFF blue, brighter with more events."""
+    gray = rgb.astype(np.float32).mean(axis=2, keepdims=True) * 0.4
+    counts = events.astype(np.float32)
+    scale = max(float(np.percentile(counts[counts > 0], 95)) if np.any(counts > 0) else 1.0, 1.0)
+    on = np.clip(counts[..., 0] / scale, 0, 1)
+    off = np.clip(counts[..., 1] / scale, 0, 1)
+    image = np.repeat(gray, 3, axis=2)
+    image[..., 0] += 255 * on
+    image[..., 2] += 255 * off
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def write_preview(
+    episode_path: Path, out: Path, *, frames: int = 8, start: int = 0, step: int = 0, overwrite: bool = False
+) -> list[int]:
+    """Draw the preview PNG of one episode (module docstring); return the frame rows shown."""
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with ef.open_episode(episode_path) as episode:
+        count = len(episode)
+        if count == 0:
+            msg = f"{episode_path}: the episode has no frames"
+            raise ef.EpisodeError(msg)
+        if not 0 <= start < count:
+            msg = f"--start {start} is outside the episode's {count} frames"
+            raise EnaviError(msg)
+        step = step or max(1, (count - start) // frames)
+        rows = list(range(start, count, step))[:frames]
+        rgb = [episode[ef.RGB][row] for row in rows]
+        events = [episode[ef.EVENTS][row] for row in rows]
+        action = episode[ef.ACTION][:]
+        cmd = episode[ef.CMD][:]
+        t_s = (episode[ef.T_HOST_NS][:] - episode[ef.T_HOST_NS][0]) / 1e9
+        header = episode.header
+    figure = plt.figure(figsize=(2.2 * len(rows), 6.2), dpi=110)
+    grid = figure.add_gridspec(3, len(rows), height_ratios=[1, 1, 1.3])
+    for column, row in enumerate(rows):
+        top = figure.add_subplot(grid[0, column])
+        top.imshow(rgb[column])
+        top.set_title(f"#{row}  {t_s[row]:.2f} s", fontsize=8)
+        middle = figure.add_subplot(grid[1, column])
+        middle.imshow(event_overlay(rgb[column], events[column]))
+        middle.set_title(f"{int(events[column].sum())} events", fontsize=8)
+        for axis in (top, middle):
+            axis.set_xticks([])
+            axis.set_yticks([])
+    plot = figure.add_subplot(grid[2, :])
+    plot.plot(t_s, action[:, 0], label="v (odometry) m/s", color="tab:green")
+    plot.plot(t_s, action[:, 1], label="ω (odometry) rad/s", color="tab:purple")
+    plot.plot(t_s, cmd[:, 0], "--", label="v (command)", color="tab:green", alpha=0.5)
+    plot.plot(t_s, cmd[:, 1], "--", label="ω (command)", color="tab:purple", alpha=0.5)
+    for row in rows:
+        plot.axvline(t_s[row], color="0.7", linewidth=0.8)
+    plot.set_xlabel("time since the first frame, s")
+    plot.legend(fontsize=7, ncol=4, loc="upper right")
+    figure.suptitle(
+        f"{header.episode}: {header.map} {header.route} {header.subject} {header.lighting}, "
+        f"sync {header.sync_mode}, RGB {'calibrated' if header.rgb_calibrated else 'uncalibrated'}",
+        fontsize=9,
+    )
+    figure.tight_layout()
+    with atomic_output(out, overwrite=overwrite) as temporary:
+        figure.savefig(temporary, format="png")
+    plt.close(figure)
+    return rows
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="enavi-dataset", description="Splits, statistics and previews of a dataset."
+    )
+    commands = parser.add_subparsers(dest="action", required=True, metavar="COMMAND")
+    split = commands.add_parser("split", help="re-make manifest.json's roles and splits")
+    split.add_argument("folder", type=Path)
+    split.add_argument("--seed", type=int, default=0, help="seed of the episode assignment")
+    split.add_argument("--train-map", help="the map trained on (default: the one with most episodes)")
+    stats = commands.add_parser("stats", help="dataset statistics")
+    stats.add_argument("folder", type=Path)
+    stats.add_argument("--json", action="store_true", help="print JSON")
+    preview = commands.add_parser("preview", help="a PNG strip of one episode")
+    preview.add_argument("episode", type=Path, help="an episode file (.h5)")
+    preview.add_argument("--out", type=Path, required=True, help="PNG to write")
+    preview.add_argument("--frames", type=int, default=8, help="frames shown")
+    preview.add_argument("--start", type=int, default=0, help="first frame shown")
+    preview.add_argument("--step", type=int, default=0, help="frames between shown ones (default: spread)")
+    preview.add_argument("--overwrite", action="store_true")
+    return parser
+
+
+@command("enavi-dataset")
+def main(argv: list[str] | None = None) -> int:
+    """Run one dataset command."""
+    args = _parser().parse_args(argv)
+    if args.action == "split":
+        manifest = rebuild_manifest(args.folder, seed=args.seed, train_map=args.train_map)
+        print(_split_table(manifest))
+        return 0
+    if args.action == "stats":
+        stats = dataset_stats(args.folder)
+        if args.json:
+            print(json.dumps(stats, indent=1))
+        else:
+            for key, value in stats.items():
+                print(f"{key}: {value}")
+        return 0
+    if args.frames < 1:
+        msg = f"--frames must be at least 1, not {args.frames}"
+        raise EnaviError(msg)
+    rows = write_preview(
+        args.episode, args.out, frames=args.frames, start=args.start, step=args.step, overwrite=args.overwrite
+    )
+    print(f"enavi-dataset: wrote {args.out} (frames {', '.join(map(str, rows))})")
+    return 0
