@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from matplotlib.figure import Figure
 
 from enavi_sync import dataset
 from enavi_sync import episode_file as ef
@@ -38,16 +39,21 @@ def _episode_files(folder: Path) -> list[ef.EpisodeHeader]:
     if not folder.is_dir():
         msg = f"{folder}: no such dataset folder"
         raise dataset.DatasetError(msg)
-    headers = []
-    for path in sorted(folder.glob("*.h5")):
-        try:
-            headers.append(ef.read_header(path))
-        except ef.EpisodeError as error:
-            print(f"enavi-dataset: skipping {error}", file=sys.stderr)
+    headers = [
+        header for path in sorted(folder.glob("*.h5")) if (header := _header_or_none(path)) is not None
+    ]
     if not headers:
         msg = f"{folder}: no episode files (make them with enavi-convert)"
         raise dataset.DatasetError(msg)
     return headers
+
+
+def _header_or_none(path: Path) -> ef.EpisodeHeader | None:
+    try:
+        return ef.read_header(path)
+    except ef.EpisodeError as error:
+        print(f"enavi-dataset: skipping {error}", file=sys.stderr)
+        return None
 
 
 def rebuild_manifest(folder: Path, *, seed: int, train_map: str | None) -> dataset.Manifest:
@@ -78,7 +84,7 @@ def rebuild_manifest(folder: Path, *, seed: int, train_map: str | None) -> datas
 def _split_table(manifest: dataset.Manifest) -> str:
     frames = {e.name: e.frames for e in manifest.episodes}
     parts = ("train", "val", "test", "test_normal", "test_low", "test_unseen_maps")
-    rows = [("split", *parts)]
+    rows: list[tuple[str, ...]] = [("split", *parts)]
     for name, split in manifest.splits.items():
         cells = [f"{len(split[p])} ({sum(frames[e] for e in split[p])})" for p in parts]
         rows.append((name, *cells))
@@ -175,18 +181,14 @@ def event_overlay(rgb: npt.NDArray[np.uint8], events: npt.NDArray[np.uint16]) ->
     image = np.repeat(gray, 3, axis=2)
     image[..., 0] += 255 * on
     image[..., 2] += 255 * off
-    return np.clip(image, 0, 255).astype(np.uint8)
+    overlay: npt.NDArray[np.uint8] = np.clip(image, 0, 255).astype(np.uint8)
+    return overlay
 
 
 def write_preview(
     episode_path: Path, out: Path, *, frames: int = 8, start: int = 0, step: int = 0, overwrite: bool = False
 ) -> list[int]:
     """Draw the preview PNG of one episode (module docstring); return the frame rows shown."""
-    import matplotlib as mpl
-
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-
     with ef.open_episode(episode_path) as episode:
         count = len(episode)
         if count == 0:
@@ -203,7 +205,7 @@ def write_preview(
         cmd = episode[ef.CMD][:]
         t_s = (episode[ef.T_HOST_NS][:] - episode[ef.T_HOST_NS][0]) / 1e9
         header = episode.header
-    figure = plt.figure(figsize=(2.2 * len(rows), 6.2), dpi=110)
+    figure = Figure(figsize=(2.2 * len(rows), 6.2), dpi=110)  # no pyplot: no global state, no GUI
     grid = figure.add_gridspec(3, len(rows), height_ratios=[1, 1, 1.3])
     for column, row in enumerate(rows):
         top = figure.add_subplot(grid[0, column])
@@ -232,7 +234,6 @@ def write_preview(
     figure.tight_layout()
     with atomic_output(out, overwrite=overwrite) as temporary:
         figure.savefig(temporary, format="png")
-    plt.close(figure)
     return rows
 
 
