@@ -37,6 +37,8 @@ from enavi_sync.evt3 import TRIGGER_DTYPE, Evt3Decoder, PixelMap
 
 __all__ = ["EventWindow", "EventWindower", "pixel_map_for"]
 
+_MAX_IDLE_SPAN_US = 1_000_000
+
 
 def pixel_map_for(event_size: tuple[int, int], output_size: tuple[int, int]) -> PixelMap:
     """The binning of sensor pixels into output pixels: column ``x * w // W``, row ``y * h // H``."""
@@ -72,6 +74,7 @@ class EventWindow:
 class _Segment:
     start_us: int
     end_us: int | None  # None while open
+    span_us: int  # the longest this segment may get
     counts: npt.NDArray[np.uint32]
     events: int
     snapshot: Evt3Decoder  # the decoder as it was at start_us (pending input included)
@@ -119,14 +122,27 @@ class EventWindower:
         self.events_discarded = 0
         """Events dropped because no window reaches back to them (``history_us``, ``max_window``)."""
         self._consumed_us: int | None = None  # end of the last window handed out
+        self._pool: list[npt.NDArray[np.uint32]] = []
 
     @property
     def decoder(self) -> Evt3Decoder:
         """The decoder (for its statistics)."""
         return self._decoder
 
-    def _new_segment(self, start_us: int) -> _Segment:
-        return _Segment(start_us, None, np.zeros(self._shape, np.uint32), 0, copy.deepcopy(self._decoder), [])
+    def _zeros(self) -> npt.NDArray[np.uint32]:
+        """A zeroed histogram, from the pool of used ones when there is one (saves page faults)."""
+        if self._pool:
+            counts = self._pool.pop()
+            counts.fill(0)
+            return counts
+        return np.zeros(self._shape, np.uint32)
+
+    def _release(self, counts: npt.NDArray[np.uint32]) -> None:
+        if len(self._pool) < 8:
+            self._pool.append(counts)
+
+    def _new_segment(self, start_us: int, span_us: int) -> _Segment:
+        return _Segment(start_us, None, span_us, self._zeros(), 0, copy.deepcopy(self._decoder), [])
 
     def feed(self, data: Any) -> npt.NDArray[np.void]:
         """Decode one packet's bytes into the open segment(s); return the trigger edges in it.
@@ -146,14 +162,14 @@ class EventWindower:
             if started.t_us is None:
                 return edges[0]
             self.start_us = started.t_us
-            self._open = self._new_segment(started.t_us - 1)
+            self._open = self._new_segment(started.t_us - 1, self._segment_max_us)
         while True:
             segment = self._open
             assert segment is not None
             result = self._decoder.decode_window(
                 segment.counts,
                 self._map,
-                end_t_us=segment.start_us + self._segment_max_us,
+                end_t_us=segment.start_us + segment.span_us,
                 end_at_edge=self._edge,
             )
             segment.events += result.events
@@ -165,7 +181,11 @@ class EventWindower:
             assert result.end_t_us is not None
             segment.end_us = result.end_t_us
             self._segments.append(segment)
-            self._open = self._new_segment(result.end_t_us)
+            # A stretch without events (a stream that starts with its clock far behind, an idle
+            # sensor) needs no short segments: they only bound the cost of splitting events.
+            idle = segment.events == 0 and segment.end_us == segment.start_us + segment.span_us
+            span = min(2 * segment.span_us, _MAX_IDLE_SPAN_US) if idle else self._segment_max_us
+            self._open = self._new_segment(result.end_t_us, span)
         self.time_us = self._decoder.stats.time_us if result.t_us is None else result.t_us
         if self.time_us is not None:
             self.max_time_us = (
@@ -184,6 +204,7 @@ class EventWindower:
             dropped = self._segments.popleft()
             self.events_discarded += dropped.events
             self._consumed_us = dropped.end_us
+            self._release(dropped.counts)
 
     def ready(self, end_us: int) -> bool:
         """Whether every event up to ``end_us`` has been decoded (the window can be taken)."""
@@ -192,7 +213,7 @@ class EventWindower:
     def _split(self, segment: _Segment, at_us: int) -> tuple[npt.NDArray[np.uint32], int]:
         """Cut ``segment`` at ``at_us``: return the first part's counts; ``segment`` becomes the rest."""
         replay = copy.deepcopy(segment.snapshot)
-        head = np.zeros(self._shape, np.uint32)
+        head = self._zeros()
         events = 0
         used = 0  # packets of the segment pushed into the replay
         result = replay.decode_window(head, self._map, end_t_us=at_us, end_at_edge=None)
@@ -213,7 +234,7 @@ class EventWindower:
 
     def _take_until(self, end_us: int) -> tuple[npt.NDArray[np.uint32], int]:
         """Remove and sum everything from the oldest segment up to ``end_us``."""
-        total = np.zeros(self._shape, np.uint32)
+        total: npt.NDArray[np.uint32] | None = None
         events = 0
         while True:
             segment = self._segments[0] if self._segments else self._open
@@ -221,15 +242,19 @@ class EventWindower:
             if segment.start_us >= end_us:
                 break
             if segment.end_us is not None and segment.end_us <= end_us:
-                total += segment.counts
-                events += segment.events
+                part, part_events = segment.counts, segment.events
                 self._segments.popleft()
-                continue
-            head, head_events = self._split(segment, end_us)
-            total += head
-            events += head_events
-            break
-        return total, events
+            else:
+                part, part_events = self._split(segment, end_us)
+            events += part_events
+            if total is None:
+                total = part  # the first part becomes the sum: no copy for a one-segment window
+            else:
+                total += part
+                self._release(part)
+            if segment.end_us is None or segment.end_us > end_us:
+                break
+        return (total if total is not None else self._zeros()), events
 
     def take(self, start_us: int, end_us: int, *, final: bool = False) -> EventWindow:
         """Hand out the window (start_us, end_us]; windows must be taken in order.
@@ -246,7 +271,8 @@ class EventWindower:
             start_us = self._consumed_us
         if start_us >= end_us:
             return self._window(start_us, max(end_us, start_us), np.zeros(self._shape, np.uint32), 0)
-        _, skipped = self._take_until(start_us)
+        skipped_counts, skipped = self._take_until(start_us)
+        self._release(skipped_counts)
         if self._consumed_us is None:
             self.events_discarded += skipped
         else:
@@ -258,6 +284,7 @@ class EventWindower:
     def _window(self, start_us: int, end_us: int, counts: npt.NDArray[np.uint32], events: int) -> EventWindow:
         clipped = int(np.count_nonzero(counts >= EVENT_COUNT_MAX))
         histogram = np.minimum(counts, EVENT_COUNT_MAX).astype(np.uint16)
+        self._release(counts)
         return EventWindow(start_us, end_us, histogram, events, clipped)
 
     def events_after_last_window(self) -> int:
