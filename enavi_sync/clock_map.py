@@ -13,6 +13,10 @@ delay that is never negative but jitters, sometimes by milliseconds (USB, schedu
 3. The drift ``b`` is fitted only once the buckets span ``min_drift_span_us`` (1 s); before that
    the map is offset-only, the median of the bucket minima.
 
+4. A pair more than ``jump_ns`` (200 ms) off the current map means a clock jumped (a stray time
+   word at the stream's start, a restarted camera, a stepped host clock): the map starts over
+   from that pair (``resets``).
+
 The map is refitted whenever a bucket closes, so its state is a function of the packets fed so
 far and nothing else: offline and online synchronization, fed the same packets in the same order,
 map every time identically. Host times are int64 ns, sensor times int64 µs; the fit works on
@@ -68,13 +72,21 @@ class ClockMap:
     """
 
     def __init__(
-        self, *, bucket_us: int = 100_000, window_buckets: int = 600, min_drift_span_us: int = 1_000_000
+        self,
+        *,
+        bucket_us: int = 100_000,
+        window_buckets: int = 600,
+        min_drift_span_us: int = 1_000_000,
+        jump_ns: int = 200_000_000,
     ) -> None:
         if bucket_us <= 0 or window_buckets < 2:
             msg = f"clock map needs bucket_us > 0 and window_buckets >= 2, got {bucket_us}, {window_buckets}"
             raise ValueError(msg)
         self._bucket_us = bucket_us
         self._min_drift_span_us = min_drift_span_us
+        self._jump_ns = jump_ns
+        self.resets = 0
+        """Times the map started over because a pair was more than ``jump_ns`` off it."""
         self._ref: tuple[int, int] | None = None
         # Closed buckets: (sensor µs relative to ref, offset ns relative to ref's offset).
         self._buckets: collections.deque[tuple[int, int]] = collections.deque(maxlen=window_buckets)
@@ -93,6 +105,15 @@ class ClockMap:
         """Feed one (sensor time, host stamp) pair, e.g. a packet's last decoded time and its stamp."""
         t_sensor_us = int(t_sensor_us)
         t_host_ns = int(t_host_ns)
+        if self._fit is not None and abs(self.to_host_ns(t_sensor_us) - t_host_ns) > self._jump_ns:
+            # A clock jumped (a stray time word at the stream's start, a camera or host clock step):
+            # what came before says nothing about what comes now.
+            self.resets += 1
+            self._ref = None
+            self._buckets.clear()
+            self._open_bucket = -1
+            self._open_best = None
+            self._fit = None
         if self._ref is None:
             self._ref = (t_sensor_us, t_host_ns)
         ref_sensor, ref_host = self._ref

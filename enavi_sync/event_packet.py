@@ -4,8 +4,9 @@ Event packets arrive at about 1 kHz (the driver closes one per millisecond of ho
 per-message cost of a general deserializer matters: ``rosbags`` takes ~70 µs per packet here,
 this reader a few. It reads exactly the message's CDR layout (XCDR1, little- or big-endian as the
 encapsulation header says, fields aligned to their size relative to the payload start) and hands
-out the event bytes as a view into the serialized buffer. Tests check it against ``rosbags`` on
-the real recording.
+out the event bytes as a view into the serialized buffer. :func:`serialize_event_packet` writes
+the same layout (for players and benchmarks that publish serialized messages). Tests check both
+against ``rosbags`` on the real recording.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import struct
 
 from enavi_sync.sync_params import SyncError
 
-__all__ = ["EventPacketView", "parse_event_packet"]
+__all__ = ["EventPacketView", "parse_event_packet", "serialize_event_packet"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,3 +102,48 @@ def parse_event_packet(raw: bytes | bytearray | memoryview) -> EventPacketView:
         is_bigendian=bool(is_bigendian),
         events=events,
     )
+
+
+def _cdr_string(text: str, offset: int) -> bytes:
+    """A CDR string at payload ``offset`` (4-aligned): length with the NUL, bytes, NUL."""
+    encoded = text.encode() + b"\0"
+    return struct.pack("<I", len(encoded)) + encoded
+
+
+def serialize_event_packet(
+    *,
+    stamp_ns: int,
+    frame_id: str,
+    width: int,
+    height: int,
+    seq: int,
+    events: bytes | bytearray | memoryview,
+    encoding: str = "evt3",
+    time_base: int = 0,
+) -> bytes:
+    """One EventPacket serialized as little-endian CDR (what ``rosbags``/rclpy write)."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    parts = [b"\x00\x01\x00\x00", struct.pack("<iI", sec, nanosec), _cdr_string(frame_id, 8)]
+    size = 8 + len(parts[2])  # payload bytes so far
+
+    def pad(alignment: int) -> None:
+        nonlocal size
+        extra = (-size) % alignment
+        parts.append(b"\0" * extra)
+        size += extra
+
+    pad(4)
+    parts.append(struct.pack("<II", height, width))
+    size += 8
+    pad(8)
+    parts.append(struct.pack("<QQ", seq, time_base))
+    size += 16
+    encoded = _cdr_string(encoding, size)
+    parts.append(encoded)
+    size += len(encoded)
+    parts.append(b"\0")  # is_bigendian
+    size += 1
+    pad(4)
+    parts.append(struct.pack("<I", len(events)))
+    parts.append(bytes(events))
+    return b"".join(parts)

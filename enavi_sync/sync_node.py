@@ -39,6 +39,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Image
@@ -124,6 +125,9 @@ class SyncNode(Node):
     """The live synchronizer (module docstring: topics, policies, diagnostics)."""
 
     def __init__(self, **kwargs: Any) -> None:
+        # The parameters are read once and logged; parameter services would add six entities to
+        # every wait of the executor, which wakes about 1100 times a second.
+        kwargs.setdefault("start_parameter_services", False)
         super().__init__("enavi_sync_node", **kwargs)
         self.params, self.node_params = self._declare_parameters()
         calibration = load_calibration(self.params.homography_file) if self.params.homography_file else None
@@ -138,6 +142,7 @@ class SyncNode(Node):
         self.restarts = 0
         """Times the synchronizer was restarted after an error."""
         self._last_error = ""
+        self._warned = 0  # warnings of the synchronizer logged so far
         sensor_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
             depth=self.node_params.events_qos_depth,
@@ -157,18 +162,24 @@ class SyncNode(Node):
         observation_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT
         )
+        # No default QoS-event handlers: each is one more entity the executor rebuilds its wait
+        # set with on every message (1000 event packets a second).
+        quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
+        quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
         self._publisher = self.create_publisher(
-            SyncedObservation, self.node_params.observation_topic, observation_qos
+            SyncedObservation, self.node_params.observation_topic, observation_qos, event_callbacks=quiet_pub
         )
-        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(
-            EventPacket, self.params.events_topic, self._guarded(self._on_events), sensor_qos, raw=True
-        )
-        self.create_subscription(Image, self.params.image_topic, self._guarded(self._on_image), image_qos)
-        self.create_subscription(Odometry, self.params.odom_topic, self._guarded(self._on_odom), reliable)
-        self.create_subscription(
-            Twist, self.params.commands_topic, self._guarded(self._on_command), commands_qos
-        )
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub)
+        inputs: list[tuple[Any, str, Callable[[Any, dict[str, int]], None], QoSProfile, bool]] = [
+            (EventPacket, self.params.events_topic, self._on_events, sensor_qos, True),
+            (Image, self.params.image_topic, self._on_image, image_qos, False),
+            (Odometry, self.params.odom_topic, self._on_odom, reliable, False),
+            (Twist, self.params.commands_topic, self._on_command, commands_qos, False),
+        ]
+        for kind, topic, callback, qos, raw in inputs:
+            self.create_subscription(
+                kind, topic, self._guarded(callback), qos, raw=raw, event_callbacks=quiet_sub
+            )
         self.create_timer(self.node_params.expire_period_s, self._on_expire)
         self.create_timer(self.node_params.diagnostics_period_s, self._publish_diagnostics)
         self.get_logger().info(
@@ -225,6 +236,7 @@ class SyncNode(Node):
                 self.restarts += 1
                 self.get_logger().error(f"synchronization restarts: {error}", throttle_duration_sec=1.0)
                 self._sync = self._new_synchronizer()
+                self._warned = 0
 
         return cast("Callable[[Any], None]", run)
 
@@ -234,8 +246,12 @@ class SyncNode(Node):
             self.published += 1
             if received_ns:
                 self._latencies_ns.append(time.time_ns() - received_ns)
-        for warning in self._sync.warnings:
-            self.get_logger().warning(warning, once=True)
+        if len(self._sync.warnings) > self._warned:
+            # rclpy's logger inspects the caller's stack on every call, even a suppressed one:
+            # each warning is logged once here instead of through once=True.
+            for warning in self._sync.warnings[self._warned :]:
+                self.get_logger().warning(warning)
+            self._warned = len(self._sync.warnings)
 
     def _on_events(self, raw: bytes, info: dict[str, int]) -> None:
         self.received["events"] += 1

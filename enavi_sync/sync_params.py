@@ -203,7 +203,7 @@ class NodeParams:
 
     observation_topic: str = "/enavi/observation"
     odom_timeout_s: float = 0.1
-    expire_period_s: float = 0.01
+    expire_period_s: float = 0.02
     diagnostics_period_s: float = 1.0
     events_qos_depth: int = 1000
     image_qos_depth: int = 10

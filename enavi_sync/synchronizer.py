@@ -203,6 +203,8 @@ class Synchronizer:
         self._last_packet_stamp_ns: int | None = None
         self._packets_decoded = 0
         self._unmapped_edges: list[int] = []
+        self._clock_progress_us: int | None = None
+        self._latest_pair_us: int | None = None
         self._frames_fed = 0
         self.warnings: list[str] = []
         """Loud, one-line notes for the user (e.g. host-time windows); each said once."""
@@ -279,7 +281,8 @@ class Synchronizer:
         Every ``CLOCK_SAMPLE_PACKETS``-th packet of the stream gives the clock map a pair (the
         sensor time the stream had reached when the packet began, and its stamp); the packets
         between two such packets are decoded together. Edges are mapped to host time with the
-        fit of the latest pair before them. So the result does not depend on how packets are
+        fit of the first pair after them (interpolating, not extrapolating), and frames are
+        decided only as far as the last pair. So the result does not depend on how packets are
         grouped into calls.
         """
         chunk: list[Any] = []
@@ -305,12 +308,11 @@ class Synchronizer:
                     # No time yet: this packet is decoded first and pairs with the time it reaches.
                     self._decode([packet.data], packet.seq)
                     if self._windower.time_us is not None:
-                        self._add_clock_pair(self._windower.time_us, t_host_ns)
-                        self._map_edges()
+                        self._add_clock_pair(self._windower.time_us, t_host_ns, packet.seq)
                     else:
                         self._packets_decoded = 0  # sample again at the next packet
                     continue
-                self._add_clock_pair(self._windower.time_us, t_host_ns)
+                self._add_clock_pair(self._windower.time_us, t_host_ns, packet.seq)
             chunk.append(packet.data)
         self._decode(chunk, packets[-1].seq if packets else None)
         return self._advance()
@@ -340,9 +342,20 @@ class Synchronizer:
             history_us=self.params.max_window_us + round(self.params.trigger_wait_s * 1e6) + 1_000_000,
         )
 
-    def _add_clock_pair(self, t_sensor_us: int, t_host_ns: int) -> None:
+    def _add_clock_pair(self, t_sensor_us: int, t_host_ns: int, seq: int | None = None) -> None:
+        # Checked here, where every path has decoded exactly the same packets.
+        latest = self._latest_pair_us
+        if latest is not None and t_sensor_us < latest - _TIME_BACK_LIMIT_US:
+            msg = (
+                f"sensor time went back by {(latest - t_sensor_us) / 1e6:.3f} s before event packet seq {seq} "
+                "(camera restarted or stream corrupt); the windows after it would be wrong"
+            )
+            raise SyncError(msg)
+        self._latest_pair_us = t_sensor_us if latest is None else max(latest, t_sensor_us)
         self._clock.add(t_sensor_us, t_host_ns)
+        self._clock_progress_us = t_sensor_us
         self._matcher.note_fit(self._clock.to_host_ns(t_sensor_us), self._clock.fit)
+        self._map_edges()
 
     def _decode(self, chunk: Sequence[Any], seq: int | None) -> None:
         """Decode packets' bytes; collect their edges (mapped when the clock is ready)."""
@@ -351,17 +364,8 @@ class Synchronizer:
             return
         data = chunk[0] if len(chunk) == 1 else b"".join(chunk)
         edges = windower.feed(data)
-        now, latest = windower.time_us, windower.max_time_us
-        if now is not None and latest is not None and now < latest - _TIME_BACK_LIMIT_US:
-            msg = (
-                f"sensor time went back by {(latest - now) / 1e6:.3f} s by event packet seq {seq} "
-                "(camera restarted or stream corrupt); the windows after it would be wrong"
-            )
-            raise SyncError(msg)
         chosen = (edges["value"] == self._edge_value) & (edges["id"] == self.params.trigger_channel)
         self._unmapped_edges.extend(int(t) for t in edges["t"][chosen])
-        if self._clock.ready:
-            self._map_edges()
 
     def _map_edges(self) -> None:
         fit = self._clock.fit
@@ -455,7 +459,12 @@ class Synchronizer:
         windower = self._windower
         if windower is None or windower.time_us is None or not self._clock.ready:
             return []
-        progress_ns = self._clock.to_host_ns(windower.time_us)
+        if final:
+            self._map_edges()
+            self._clock_progress_us = windower.time_us
+        # Decisions go as far as the last clock pair: every edge before it has been mapped.
+        assert self._clock_progress_us is not None
+        progress_ns = self._clock.to_host_ns(self._clock_progress_us)
         for decision in self._matcher.decide(progress_ns, final=final, fit=self._clock.fit):
             self._queue_decision(decision, windower)
         if self._matcher.counts.host_time_windows and not self._matcher.seen_edges:
@@ -565,6 +574,7 @@ class Synchronizer:
         report["odometry_out_of_order"] = self._odom.out_of_order
         report["command_samples"] = self._cmd.received
         report["command_out_of_order"] = self._cmd.out_of_order
+        report["clock_resets"] = self._clock.resets
         if self._clock.ready:
             fit = self._clock.fit
             report["clock_drift_ppm"] = round(fit.drift_ppm, 3)

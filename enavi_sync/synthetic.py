@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -281,11 +281,13 @@ class _Messages:
             angular=vector3(x=0.0, y=0.0, z=float(angular_rps)),
         )
 
-    def packets(self, rng: np.random.Generator) -> tuple[list[npt.NDArray[np.void]], int, int]:
+    def packets(
+        self, rng: np.random.Generator, source: Iterable[tuple[int, int, bytes, npt.NDArray[np.void]]] | None
+    ) -> tuple[list[npt.NDArray[np.void]], int, int]:
         spec, kind = self.spec, self.types["event_camera_msgs/msg/EventPacket"]
         events: list[npt.NDArray[np.void]] = []
         lost = published = 0
-        for index, start, data, cd in packet_stream(spec, rng):
+        for index, start, data, cd in packet_stream(spec, rng) if source is None else source:
             if index in spec.drop_packets:
                 lost += cd.size
                 continue
@@ -380,8 +382,20 @@ class _Messages:
                 writer.write(connections[topic], t_ns, store.serialize_cdr(message, topic_types[topic]))
 
 
-def write_episode(root: Path | str, spec: EpisodeSpec) -> EpisodeTruth:
-    """Write ``root/spec.name`` (rosbag2, MCAP, plus sidecar) and return its truth."""
+def write_episode(
+    root: Path | str,
+    spec: EpisodeSpec,
+    *,
+    packets: Iterable[tuple[int, int, bytes, npt.NDArray[np.void]]] | None = None,
+) -> EpisodeTruth:
+    """Write ``root/spec.name`` (rosbag2, MCAP, plus sidecar) and return its truth.
+
+    Args:
+        root: folder to write the episode folder into.
+        spec: what to generate.
+        packets: the event packets to write instead of :func:`packet_stream`'s, as (index,
+            nominal start µs, EVT3 bytes, CD events); their trigger edges must be the spec's.
+    """
     rng = np.random.default_rng(spec.seed)
     path = Path(root) / spec.name
     edges = spec.rising_edges_us()
@@ -390,7 +404,7 @@ def write_episode(root: Path | str, spec: EpisodeSpec) -> EpisodeTruth:
     jitter = rng.integers(-spec.frame_jitter_us, spec.frame_jitter_us + 1, edges.size) * 1000
     frame_stamps = spec.host_ns(edges) + spec.frame_latency_us * 1000 + jitter
     messages = _Messages(spec)
-    events, lost, published = messages.packets(rng)
+    events, lost, published = messages.packets(rng, packets)
     frames = messages.images(frame_ids, frame_stamps)
     end_ns = int(spec.host_ns(spec.t0_us + spec.duration_s * 1e6))
     odom_stamps, odom = messages.odometry(end_ns)

@@ -39,7 +39,7 @@
     # enavi-sync-node only
     observation_topic: /enavi/observation
     odom_timeout_s: 0.1
-    expire_period_s: 0.01
+    expire_period_s: 0.02
     diagnostics_period_s: 1.0
     events_qos_depth: 1000
     image_qos_depth: 10

@@ -8,7 +8,7 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from enavi_msgs_py import typestore
-from enavi_sync.event_packet import parse_event_packet
+from enavi_sync.event_packet import parse_event_packet, serialize_event_packet
 from enavi_sync.event_windows import EventWindower
 from enavi_sync.evt3 import Evt3Decoder
 
@@ -31,6 +31,10 @@ def test_event_packet_reader_agrees_with_rosbags(real_evt3_bag: Path) -> None:
         assert (view.stamp_ns, view.seq, view.width, view.height) == (stamp, message.seq, 640, 480)
         assert (view.encoding, view.frame_id, view.time_base) == ("evt3", message.header.frame_id, 0)
         assert bytes(view.events) == message.events.tobytes()
+        written = serialize_event_packet(
+            stamp_ns=stamp, frame_id=view.frame_id, width=640, height=480, seq=view.seq, events=view.events
+        )
+        assert written == raw  # byte for byte what the driver's bag holds
 
 
 def test_windows_between_rising_edges_hold_exactly_the_bags_events(real_evt3_bag: Path) -> None:
