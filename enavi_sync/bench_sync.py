@@ -30,7 +30,7 @@ a stream of any length at no encoding cost.
 from __future__ import annotations
 
 import argparse
-import array
+import contextlib
 import dataclasses
 import os
 import platform
@@ -59,7 +59,7 @@ TRIGGER_PERIOD_US = 32_768  # 8 x 4096 µs: the block shifts by whole TIME_HIGH 
 BLOCK_US = BLOCK_PERIODS * TRIGGER_PERIOD_US
 T0_US = 4096 * 1024  # where the block starts on the sensor clock (a multiple of 4096)
 FRAME_LATENCY_US = 22_000
-DEFAULT_DDS_PROFILE = Path(__file__).resolve().parent.parent / "params" / "fastdds_large_frames.xml"
+DEFAULT_DDS_PROFILE = Path(__file__).resolve().parent.parent / "params" / "fastdds_large_data.xml"
 
 
 class BlockStream:
@@ -72,7 +72,9 @@ class BlockStream:
         seed: seed of the block's events.
     """
 
-    def __init__(self, width: int = 1280, height: int = 720, rate_ev_per_s: float = 10e6, seed: int = 0) -> None:
+    def __init__(
+        self, width: int = 1280, height: int = 720, rate_ev_per_s: float = 10e6, seed: int = 0
+    ) -> None:
         cd, triggers = synthetic_stream(
             round(rate_ev_per_s * BLOCK_US / 1e6),
             width=width,
@@ -91,7 +93,9 @@ class BlockStream:
         words = np.frombuffer(stream, "<u2")
         first = int(np.flatnonzero(words == (0x8000 | (T0_US >> 12)))[0])
         stream = words[first:].tobytes()
-        self.packets = [(p.t_start_us, p.t_end_us, np.frombuffer(p.data, "<u2")) for p in split_packets(stream, 1000)]
+        self.packets = [
+            (p.t_start_us, p.t_end_us, np.frombuffer(p.data, "<u2")) for p in split_packets(stream, 1000)
+        ]
         self.bytes_per_event = len(stream) / max(cd.size, 1)
 
     def cycle(self, index: int) -> Iterator[tuple[int, bytes]]:
@@ -170,7 +174,8 @@ def _offline_rows(bags_dir: Path, work: Path, repeat: int, label: str) -> list[s
         total_best += best
         noise = f"{(np.median(times) / best - 1) * 100:.0f} %"
         rows.append(
-            f"| {label} | {bag.name} | {seconds[bag]:.1f} | {frames} | {events / max(seconds[bag], 1e-9) / 1e6:.2f} "
+            f"| {label} | {bag.name} | {seconds[bag]:.1f} | {frames} | "
+            f"{events / max(seconds[bag], 1e-9) / 1e6:.2f} "
             f"| 1 | {best:.2f} | **{seconds[bag] / best:.1f}x** | {noise} |"
         )
     jobs_times = []
@@ -178,12 +183,8 @@ def _offline_rows(bags_dir: Path, work: Path, repeat: int, label: str) -> list[s
         out = work / "out-jobs"
         shutil.rmtree(out, ignore_errors=True)
         start = time.perf_counter()
-        with open(os.devnull, "w") as quiet:
-            stdout, sys.stdout = sys.stdout, quiet
-            try:
-                code = convert_main([str(bags_dir), "--out", str(out), "--jobs", "2"])
-            finally:
-                sys.stdout = stdout
+        with Path(os.devnull).open("w") as quiet, contextlib.redirect_stdout(quiet):
+            code = convert_main([str(bags_dir), "--out", str(out), "--jobs", "2"])
         jobs_times.append(time.perf_counter() - start)
         if code != 0:
             msg = "enavi-convert --jobs 2 failed on the benchmark bags"
@@ -195,7 +196,8 @@ def _offline_rows(bags_dir: Path, work: Path, repeat: int, label: str) -> list[s
         f"**{total_s / best:.1f}x** | {(np.median(jobs_times) / best - 1) * 100:.0f} % |"
     )
     rows.append(
-        f"| {label} | all {len(bags)}, in sequence (sum of bests) | {total_s:.1f} | | | 1 | {total_best:.2f} | "
+        f"| {label} | all {len(bags)}, in sequence (sum of bests) | {total_s:.1f} | | | 1 | "
+        f"{total_best:.2f} | "
         f"**{total_s / total_best:.1f}x** | |"
     )
     return rows
@@ -259,25 +261,30 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _online(seconds: float, rate_mev: float, stream: BlockStream, dds_profile: Path | None) -> OnlineResult:
+def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
+    seconds: float, rate_mev: float, stream: BlockStream, dds_profile: Path | None
+) -> OnlineResult:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 80)
     if dds_profile is not None:
         os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(dds_profile)
     import rclpy  # noqa: PLC0415
     from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
+    from enavi_msgs.msg import SyncedObservation  # noqa: PLC0415
     from event_camera_msgs.msg import EventPacket  # noqa: PLC0415
     from geometry_msgs.msg import Twist  # noqa: PLC0415
     from nav_msgs.msg import Odometry  # noqa: PLC0415
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: PLC0415
+    from rclpy.utilities import try_shutdown  # noqa: PLC0415
     from sensor_msgs.msg import Image  # noqa: PLC0415
-
-    from enavi_msgs.msg import SyncedObservation  # noqa: PLC0415
 
     node_command = [
         sys.executable,
         "-c",
-        os.environ.get("ENAVI_BENCH_NODE_SCRIPT", "import sys; from enavi_sync.sync_node import main; sys.exit(main(sys.argv))"),
+        os.environ.get(
+            "ENAVI_BENCH_NODE_SCRIPT",
+            "import sys; from enavi_sync.sync_node import main; sys.exit(main(sys.argv))",
+        ),
         "--ros-args",
         "-p",
         "event_width:=1280",
@@ -308,7 +315,7 @@ def _online(seconds: float, rate_mev: float, stream: BlockStream, dds_profile: P
         player.create_subscription(
             DiagnosticArray,
             "/diagnostics",
-            lambda m: diagnostics.append({kv.key: kv.value for kv in m.status[0].values}),
+            lambda m: diagnostics.append({kv.key: kv.value for kv in m.status[0].values}),  # type: ignore[attr-defined]
             10,
         )
         executor.add_node(player)
@@ -317,7 +324,10 @@ def _online(seconds: float, rate_mev: float, stream: BlockStream, dds_profile: P
         deadline = time.monotonic() + 60
         while events_pub.get_subscription_count() < 1 or image_pub.get_subscription_count() < 1:
             if time.monotonic() > deadline or node_process.poll() is not None:
-                msg = f"enavi-sync-node did not come up: {node_process.stderr.read() if node_process.stderr else ''}"
+                msg = (
+                    "enavi-sync-node did not come up: "
+                    f"{node_process.stderr.read() if node_process.stderr else ''}"
+                )
                 raise EnaviError(msg)
             time.sleep(0.05)
         print(f"enavi-bench sync: playing {seconds:g} s in real time ...", file=sys.stderr)
@@ -334,7 +344,7 @@ def _online(seconds: float, rate_mev: float, stream: BlockStream, dds_profile: P
             node_log = ""
         executor.shutdown(timeout_sec=1.0)
         player.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     for line in (node_log or "").splitlines():
         if "ERROR" in line or "WARN" in line or "Error" in line or "terminate" in line:
             print(f"enavi-bench sync: node: {line}", file=sys.stderr)
@@ -358,7 +368,9 @@ def _online(seconds: float, rate_mev: float, stream: BlockStream, dds_profile: P
     )
 
 
-def _play(stream: BlockStream, seconds: float, publishers: tuple[Any, ...]) -> dict[str, Any]:
+def _play(  # noqa: PLR0915 - one real-time publishing loop
+    stream: BlockStream, seconds: float, publishers: tuple[Any, ...]
+) -> dict[str, Any]:
     """Publish the streams in real time; return counts and how late the publishing was."""
     from geometry_msgs.msg import Twist  # noqa: PLC0415
     from nav_msgs.msg import Odometry  # noqa: PLC0415
@@ -448,7 +460,11 @@ def _play(stream: BlockStream, seconds: float, publishers: tuple[Any, ...]) -> d
 
 
 def _report(
-    offline: list[str], online: OnlineResult | None, stream: BlockStream | None, args: argparse.Namespace, load0: str
+    offline: list[str],
+    online: OnlineResult | None,
+    stream: BlockStream | None,
+    args: argparse.Namespace,
+    load0: str,
 ) -> str:
     lines = [
         f"Machine: {_machine()}; load average (1/5 min) {load0} at the start, {_load()} at the end.",
@@ -470,18 +486,24 @@ def _report(
         lines += [
             "| online (1280x720 events, 1280x1024 bayer, 30.5 Hz) | value |",
             "|---|---|",
-            f"| run | {online.seconds:g} s at {args.rate_mev:g} Mev/s, {online.packets_sent} packets; DDS profile "
+            f"| run | {online.seconds:g} s at {args.rate_mev:g} Mev/s, {online.packets_sent} "
+            "packets; DDS profile "
             f"{Path(args.dds_profile).name if args.dds_profile else 'Fast DDS defaults'} |",
-            f"| frames sent / observations published / received | {online.frames_sent} / {online.published} / "
+            f"| frames sent / observations published / received | {online.frames_sent} / "
+            f"{online.published} / "
             f"{online.received} |",
-            f"| latency from the last needed input to publishing: p50 / p99 / max | {p50:.2f} / **{p99:.2f}** / "
+            f"| latency from the last needed input to publishing: p50 / p99 / max | {p50:.2f} / "
+            f"**{p99:.2f}** / "
             f"{worst:.2f} ms |",
             f"| repairs reported | dropped {online.diagnostics.get('dropped_frames', '?')}, interpolated "
             f"{online.diagnostics.get('interpolated_triggers', '?')}, late odometry "
-            f"{online.diagnostics.get('late_odometry_frames', '?')}, restarts {online.diagnostics.get('restarts', '?')} |",
+            f"{online.diagnostics.get('late_odometry_frames', '?')}, restarts "
+            f"{online.diagnostics.get('restarts', '?')} |",
             f"| messages taken by the node: events / images / odometry / commands | "
-            f"{online.diagnostics.get('received_events', '?')} / {online.diagnostics.get('received_image', '?')} / "
-            f"{online.diagnostics.get('received_odom', '?')} / {online.diagnostics.get('received_commands', '?')} |",
+            f"{online.diagnostics.get('received_events', '?')} / "
+            f"{online.diagnostics.get('received_image', '?')} / "
+            f"{online.diagnostics.get('received_odom', '?')} / "
+            f"{online.diagnostics.get('received_commands', '?')} |",
             f"| node CPU | {online.node_cpu_percent:.0f} % of one core |",
             f"| player lateness p99 | {online.player_late_ms_p99:.2f} ms |",
             "",
@@ -493,8 +515,12 @@ def _report(
 def main(argv: list[str] | None = None) -> int:
     """Run the sync benchmarks and print their Markdown report."""
     parser = argparse.ArgumentParser(prog="enavi-bench sync", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sim-bags", type=Path, help="enavi-sim episodes to convert (default: made in --work)")
-    parser.add_argument("--work", type=Path, help="folder for made bags and outputs (default: a temporary one)")
+    parser.add_argument(
+        "--sim-bags", type=Path, help="enavi-sim episodes to convert (default: made in --work)"
+    )
+    parser.add_argument(
+        "--work", type=Path, help="folder for made bags and outputs (default: a temporary one)"
+    )
     parser.add_argument("--repeat", type=int, default=3, help="timed rounds; the best counts")
     parser.add_argument("--full-seconds", type=float, default=4.0, help="length of the full-resolution bag")
     parser.add_argument("--online-seconds", type=float, default=60.0, help="length of the online run")
@@ -520,7 +546,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         offline: list[str] = []
         if "offline" not in args.skip:
-            offline += _offline_rows(_sim_bags(args.work, args.sim_bags), args.work, args.repeat, "enavi-sim demo")
+            offline += _offline_rows(
+                _sim_bags(args.work, args.sim_bags), args.work, args.repeat, "enavi-sim demo"
+            )
         stream = None
         if "full" not in args.skip or "online" not in args.skip:
             stream = BlockStream(rate_ev_per_s=args.rate_mev * 1e6)

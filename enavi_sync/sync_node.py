@@ -37,9 +37,9 @@ from event_camera_msgs.msg import EventPacket
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Image
@@ -169,7 +169,9 @@ class SyncNode(Node):
         self._publisher = self.create_publisher(
             SyncedObservation, self.node_params.observation_topic, observation_qos, event_callbacks=quiet_pub
         )
-        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub)
+        self._diagnostics = self.create_publisher(
+            DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub
+        )
         inputs: list[tuple[Any, str, Callable[[Any, dict[str, int]], None], QoSProfile, bool]] = [
             (EventPacket, self.params.events_topic, self._on_events, sensor_qos, True),
             (Image, self.params.image_topic, self._on_image, image_qos, False),

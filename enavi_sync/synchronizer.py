@@ -347,7 +347,8 @@ class Synchronizer:
         latest = self._latest_pair_us
         if latest is not None and t_sensor_us < latest - _TIME_BACK_LIMIT_US:
             msg = (
-                f"sensor time went back by {(latest - t_sensor_us) / 1e6:.3f} s before event packet seq {seq} "
+                f"sensor time went back by {(latest - t_sensor_us) / 1e6:.3f} s before event "
+                f"packet seq {seq} "
                 "(camera restarted or stream corrupt); the windows after it would be wrong"
             )
             raise SyncError(msg)
