@@ -12,9 +12,11 @@ resolution is a checkerboard image. The RGB camera sees the board while it is li
 
 1. The episode is synchronized as usual (:class:`~enavi_sync.synchronizer.Synchronizer`, the
    output size set to the event sensor's): every RGB frame gets its trigger window's events.
-2. Corners: in each RGB frame (grey, OpenCV's checkerboard finder, sub-pixel refinement), and in
-   each window with many events (ON + OFF counts, blurred by 1 px, inverted so that the squares
-   that fired are dark on a light background, then the same finder).
+2. Corners: in each RGB frame (grey; OpenCV's sector-based finder, which also finds boards whose
+   squares are only a few pixels wide and locates their corners more precisely, with the classic
+   finder as a fallback), and in each window with many events (ON + OFF counts, blurred by 1 px,
+   inverted so that the squares that fired are dark on a light background, then the classic
+   finder with sub-pixel refinement: the sector-based one does not take to these images).
 3. Poses: consecutive detections of one camera whose corners agree (mean shift within
    0.75 px, no more than 0.5 s apart) are one still pose of the board, seen at least twice, and
    their corners are averaged. Each event pose is paired with the RGB pose that overlaps it most
@@ -86,8 +88,22 @@ class CalibrationResult:
     truth_rms_px: float | None
 
 
-def find_corners(gray: npt.NDArray[np.uint8], pattern: tuple[int, int]) -> npt.NDArray[np.float64] | None:
-    """Inner corners (K, 2) of a ``pattern`` (columns x rows of inner corners) board, or None."""
+def find_corners(
+    gray: npt.NDArray[np.uint8], pattern: tuple[int, int], *, sector_based: bool = False
+) -> npt.NDArray[np.float64] | None:
+    """Inner corners (K, 2) of a ``pattern`` (columns x rows of inner corners) board, or None.
+
+    Args:
+        gray: the image.
+        pattern: inner corners along the board's width and height.
+        sector_based: try OpenCV's sector-based finder first (camera images: it finds small
+            boards the classic finder misses, with less corner error), then the classic one.
+    """
+    if sector_based:
+        sb_flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
+        found, corners = cv2.findChessboardCornersSB(gray, pattern, flags=sb_flags)
+        if found:
+            return cast("npt.NDArray[np.float64]", corners.reshape(-1, 2).astype(np.float64))
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     found, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
     if not found:
@@ -230,7 +246,7 @@ def _detect(
     rgb_found: list[_Detection],
 ) -> None:
     gray = cast("npt.NDArray[np.uint8]", cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
-    corners = find_corners(gray, pattern)
+    corners = find_corners(gray, pattern, sector_based=True)
     if corners is not None:
         rgb_found.append(_Detection(frame.t_host_ns, corners))
     # A switch of the board fires most of its white squares: far more events than a quiet window.

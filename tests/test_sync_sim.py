@@ -126,13 +126,20 @@ def test_no_trigger_line_gives_host_time_windows_and_right_labels(sim_dataset: P
 def test_calibration_recovers_the_true_homography(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     name = "office_a-calibration-normal-000"
     spec = EpisodeSpec(name, "office_a", "", "", "normal", 8.0, seed=11, calibration=True)
-    write_episode(WorldConfig(), spec, tmp_path / name)  # 8 s: the board shows all five of its poses
+    # 8 s: the board is held still at four poses (1.4 s each, 2 s apart), 0.9 to 1.3 m away; at
+    # 1.3 m its squares are about 8 RGB pixels wide.
+    write_episode(WorldConfig(), spec, tmp_path / name)
     out = tmp_path / "homography.yaml"
     assert calibrate_main([str(tmp_path / name), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     truth_rms = float(printed.split("true homography: RMS ")[1].split()[0])
+    views = int(printed.split("enavi-calibrate: ")[1].split()[0])
     assert truth_rms < 1.0
     calibration = load_calibration(out)
-    assert calibration.rms_error_px < 1.0 and calibration.inliers > 200
+    assert calibration.rms_error_px < 1.0
+    # Every pose is seen by both cameras, each contributing its 40 corners, and RANSAC keeps
+    # nearly all of them: more than three poses' worth.
+    assert views >= 4 and calibration.correspondences == 40 * views
+    assert calibration.inliers > 3 * 40 and calibration.inliers >= 0.85 * calibration.correspondences
     assert (calibration.rgb_size, calibration.event_size) == ((400, 320), (640, 360))
     assert calibrate_main([str(tmp_path / name), "--out", str(out)]) == 1  # exists: refused
