@@ -233,3 +233,27 @@ def test_calibrated_homography_is_used_and_recorded(tmp_path: Path) -> None:
     save_calibration(tmp_path / "h.yaml", wrong, overwrite=True)
     shutil.rmtree(tmp_path / "out")
     assert _convert(tmp_path, tmp_path / "bags", params=params) == 1
+
+
+def test_every_camera_encoding_gives_the_same_rows(tmp_path: Path) -> None:
+    """bgr8, mono8 and bayer_rggb8 frames of one scene convert to the rgb8 episode's rows."""
+    encodings = ("rgb8", "bgr8", "mono8", "bayer_rggb8")
+    for encoding in encodings:
+        write_episode(tmp_path / "bags", EpisodeSpec(name=encoding, duration_s=0.6, rgb_encoding=encoding))
+    assert _convert(tmp_path, tmp_path / "bags", params=_params(tmp_path)) == 0
+    rows = {}
+    for encoding in encodings:
+        with ef.open_episode(tmp_path / "out" / f"{encoding}.h5") as episode:
+            rows[encoding] = {key: episode[key][:] for key in (ef.RGB, ef.EVENTS, ef.ACTION, ef.WINDOW_US)}
+    reference = rows["rgb8"]
+    assert len(reference[ef.RGB]) >= 15
+    for encoding in encodings[1:]:
+        for key in (ef.EVENTS, ef.ACTION, ef.WINDOW_US):
+            np.testing.assert_array_equal(rows[encoding][key], reference[key])
+    np.testing.assert_array_equal(rows["bgr8"][ef.RGB], reference[ef.RGB])
+    mono = rows["mono8"][ef.RGB]  # grey (the green channel written) in all three channels
+    for channel in range(3):
+        np.testing.assert_array_equal(mono[..., channel], reference[ef.RGB][..., 1])
+    # Demosaicing loses a little at the synthetic frame's sharp square: close, not identical.
+    bayer_error = np.abs(rows["bayer_rggb8"][ef.RGB].astype(int) - reference[ef.RGB].astype(int))
+    assert bayer_error.mean() < 3.0 and np.percentile(bayer_error, 99) < 40

@@ -68,11 +68,14 @@ class _Player:
         )
         assert connected, "player and node did not discover each other"
 
-    def play(self, role: str, log_ns: int, raw: bytes) -> None:
+    def advance_clock(self, log_ns: int) -> None:
         clock = self.clock_type()
         clock.clock.sec, clock.clock.nanosec = divmod(log_ns, 1_000_000_000)
         self.clock.publish(clock)
         assert self.spin(lambda: self.sync_node.get_clock().now().nanoseconds == log_ns, timeout_s=5.0)
+
+    def play(self, role: str, log_ns: int, raw: bytes) -> None:
+        self.advance_clock(log_ns)
         before = self.sync_node.received[role]
         self.publishers[role].publish(bytes(raw))
         assert self.spin(lambda: self.sync_node.received[role] > before, timeout_s=5.0), f"{role} lost"
@@ -107,8 +110,14 @@ def test_a_bag_played_into_the_node_gives_the_converters_rows(
     try:
         player = _Player(make_node, spin, node, observations)
         source = open_source(tmp_path / "bags" / spec.name, SyncParams())
+        last_ns = 0
         for role, log_ns, raw, _ in raw_messages(source):
             player.play(role, log_ns, raw)
+            last_ns = log_ns
+        # The bag is over: no odometry follows the last windows. Once the node's clock is past the
+        # late-odometry timeout (0.1 s) it publishes them with the samples they have, as the
+        # converter does at the end of the bag.
+        player.advance_clock(last_ns + 500_000_000)
         spin(lambda: False, timeout_s=0.3)  # the last observations in flight
     finally:
         ros_executor.remove_node(node)
@@ -117,8 +126,7 @@ def test_a_bag_played_into_the_node_gives_the_converters_rows(
     with ef.open_episode(tmp_path / "out" / f"{spec.name}.h5") as episode:
         rows = len(episode)
         assert rows >= 30
-        # The node publishes a frame when the odometry after its window has come: all but the last.
-        assert rows - 2 <= len(observations) <= rows
+        assert len(observations) == rows  # every frame, none twice
         for row, message in enumerate(observations):
             rgb, events = observation_arrays(message)
             assert message.frame_index == episode[ef.FRAME_INDEX][row]
