@@ -34,6 +34,7 @@ import contextlib
 import dataclasses
 import os
 import platform
+import resource
 import shutil
 import struct
 import subprocess
@@ -157,48 +158,60 @@ def _offline_rows(bags_dir: Path, work: Path, repeat: int, label: str) -> list[s
     seconds = _episode_seconds(bags)
     params = SyncParams()
     rows = []
-    total_best = 0.0
+    total_best = total_cpu = 0.0
     for bag in bags:
         times = []
+        cpu_times = []
         frames = events = 0
         for _ in range(repeat):
             out = work / "out-single"
             shutil.rmtree(out, ignore_errors=True)
+            cpu0 = time.process_time()
             result = convert_episode(str(bag), str(out), params, None)
+            cpu_times.append(time.process_time() - cpu0)
             if result.status != "converted":
                 msg = f"{bag.name}: {result.reason}"
                 raise EnaviError(msg)
             times.append(result.wall_s)
             frames, events = result.frames, result.events
         best = min(times)
+        best_cpu = min(cpu_times)
         total_best += best
+        total_cpu += best_cpu
         noise = f"{(np.median(times) / best - 1) * 100:.0f} %"
         rows.append(
             f"| {label} | {bag.name} | {seconds[bag]:.1f} | {frames} | "
             f"{events / max(seconds[bag], 1e-9) / 1e6:.2f} "
-            f"| 1 | {best:.2f} | **{seconds[bag] / best:.1f}x** | {noise} |"
+            f"| 1 | {best:.2f} | **{seconds[bag] / best:.1f}x** | {best_cpu:.2f} | "
+            f"{seconds[bag] / best_cpu:.1f}x | {noise} |"
         )
     jobs_times = []
+    jobs_cpu = []
     for _ in range(repeat):
         out = work / "out-jobs"
         shutil.rmtree(out, ignore_errors=True)
         start = time.perf_counter()
+        children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         with Path(os.devnull).open("w") as quiet, contextlib.redirect_stdout(quiet):
             code = convert_main([str(bags_dir), "--out", str(out), "--jobs", "2"])
         jobs_times.append(time.perf_counter() - start)
+        children1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the pool's processes, joined
+        jobs_cpu.append(children1.ru_utime + children1.ru_stime - children0.ru_utime - children0.ru_stime)
         if code != 0:
             msg = "enavi-convert --jobs 2 failed on the benchmark bags"
             raise EnaviError(msg)
     total_s = sum(seconds.values())
     best = min(jobs_times)
+    cpu = jobs_cpu[jobs_times.index(best)]
+    cpu_cells = f"{cpu:.2f} | {total_s / cpu:.1f}x" if len(bags) > 1 and cpu > 0 else " | "
     rows.append(
         f"| {label} | all {len(bags)}, one process each | {total_s:.1f} | | | 2 | {best:.2f} | "
-        f"**{total_s / best:.1f}x** | {(np.median(jobs_times) / best - 1) * 100:.0f} % |"
+        f"**{total_s / best:.1f}x** | {cpu_cells} | {(np.median(jobs_times) / best - 1) * 100:.0f} % |"
     )
     rows.append(
         f"| {label} | all {len(bags)}, in sequence (sum of bests) | {total_s:.1f} | | | 1 | "
         f"{total_best:.2f} | "
-        f"**{total_s / total_best:.1f}x** | |"
+        f"**{total_s / total_best:.1f}x** | {total_cpu:.2f} | {total_s / total_cpu:.1f}x | |"
     )
     return rows
 
@@ -472,11 +485,14 @@ def _report(
     ]
     if offline:
         lines += [
-            "| bags | episode | episode s | frames | Mev/s | jobs | wall s | speed (x real time) | noise |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| bags | episode | episode s | frames | Mev/s | jobs | wall s | speed (x real time) "
+            "| CPU s | episode s per CPU s | noise |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
             *offline,
             "",
-            f"Best of {args.repeat}; noise = median/best - 1. Output 320x180; sim bags 640x360 events, "
+            f"Best of {args.repeat}; noise = median/best - 1; CPU s: the conversion's processor time "
+            "(user + system; with --jobs 2 the worker processes'), the speed a machine with that "
+            "much idle CPU would reach. Output 320x180; sim bags 640x360 events, "
             "400x320 rgb8; full resolution 1280x720 events, 1280x1024 bayer_rggb8 "
             + (f"({stream.bytes_per_event:.2f} bytes per event)." if stream else "."),
             "",

@@ -257,3 +257,19 @@ def test_every_camera_encoding_gives_the_same_rows(tmp_path: Path) -> None:
     # Demosaicing loses a little at the synthetic frame's sharp square: close, not identical.
     bayer_error = np.abs(rows["bayer_rggb8"][ef.RGB].astype(int) - reference[ef.RGB].astype(int))
     assert bayer_error.mean() < 3.0 and np.percentile(bayer_error, 99) < 40
+
+
+def test_progress_bars_and_the_summary_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    spec = EpisodeSpec(duration_s=0.6, drop_frames=frozenset({5}))
+    write_episode(tmp_path / "bags", spec)
+    assert _convert(tmp_path, tmp_path / "bags", params=_params(tmp_path), extra=("--progress",)) == 0
+    out = capsys.readouterr()
+    assert "episodes: 100%" in out.err and f"{spec.name}:" in out.err  # the run's bar and the episode's
+    header, row = out.out.splitlines()[:2]
+    assert header.split() == [
+        "episode", "status", "frames", "dropped", "interp", "host-time", "dup", "empty", "Mev/s", "wall", "s",
+    ]  # fmt: skip
+    cells = row.split()
+    frames = ef.read_header(tmp_path / "out" / f"{spec.name}.h5").frames
+    assert cells[:4] == [spec.name, "converted", str(frames), "1"]
+    assert float(cells[8]) == pytest.approx(spec.event_rate_hz / 1e6, rel=0.15)
