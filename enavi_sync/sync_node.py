@@ -23,14 +23,12 @@ from __future__ import annotations
 import array
 import collections
 import dataclasses
-import sys
 import time
 from collections.abc import Callable
 from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from enavi_msgs.msg import SyncedObservation
 from event_camera_msgs.msg import EventPacket
@@ -38,14 +36,14 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Image
 
+from enavi_sync.cli import command
 from enavi_sync.episode_source import event_packet_in
 from enavi_sync.homography import load_calibration
+from enavi_sync.node_support import run_node
 from enavi_sync.sync_params import NodeParams, SyncError, SyncParams, field_descriptions
 from enavi_sync.synchronizer import (
     SYNC_FIXED_WINDOW,
@@ -55,7 +53,7 @@ from enavi_sync.synchronizer import (
     Synchronizer,
 )
 
-__all__ = ["SyncNode", "main", "observation_arrays", "observation_message"]
+__all__ = ["SyncNode", "main", "observation_arrays", "observation_message", "parameters_help"]
 
 _SYNC_MODES = {
     SYNC_HOST_TIME: SyncedObservation.SYNC_HOST_TIME,
@@ -342,24 +340,27 @@ class SyncNode(Node):
         self._diagnostics.publish(message)
 
 
+def parameters_help() -> str:
+    """One line per parameter of the node (sync parameters, then the node's own): default and meaning."""
+    lines = []
+    for cls in (SyncParams, NodeParams):
+        descriptions = field_descriptions(cls)
+        defaults = cls()
+        for field in dataclasses.fields(cls):
+            default = getattr(defaults, field.name)
+            lines.append(f"  {field.name} = {default!r}: {descriptions.get(field.name, '')}")
+    return "\n".join(lines)
+
+
+@command("enavi-sync-node")
 def main(args: list[str] | None = None) -> int:
     """Run the node until shut down (``enavi-sync-node --ros-args --params-file params/sync.yaml``).
 
+    Args:
+        args: command-line arguments, program name first, ROS arguments included (None: ``sys.argv``).
+
     Returns:
-        0 after a shutdown, 1 (with a one-line reason on stderr) when the parameters are unusable.
+        0 after Ctrl-C, SIGTERM or ``--help``; 1 (with a one-line reason on stderr) when the
+        parameters are unusable.
     """
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SyncNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except SyncError as error:
-        print(f"enavi-sync-node: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()
-    return 0
+    return run_node(SyncNode, args, prog="enavi-sync-node", usage=parameters_help(), error=SyncError)

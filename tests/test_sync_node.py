@@ -203,3 +203,30 @@ def test_params_file_keys_are_all_declared_and_give_the_defaults(ros_context: An
     finally:
         node.destroy_node()
     assert load_params_file(path) == SyncParams()
+
+
+def test_command_line_help_and_a_refused_parameter() -> None:
+    import subprocess
+    import sys
+
+    import yaml
+
+    script = "import sys; from enavi_sync.sync_node import main; sys.exit(main(sys.argv))"
+    shown = subprocess.run(
+        [sys.executable, "-c", script, "--help"], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert shown.returncode == 0
+    path = Path(__file__).resolve().parent.parent / "params" / "sync.yaml"
+    for key in yaml.safe_load(path.read_text())["/**"]["ros__parameters"]:
+        assert f"\n  {key} = " in shown.stdout
+    refused = subprocess.run(
+        [sys.executable, "-c", script, "--ros-args", "-p", "output_width:=0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert refused.returncode == 1
+    assert refused.stderr.strip().splitlines() == [
+        "enavi-sync-node: sync parameter output_width = 0 must be positive"
+    ]
