@@ -11,7 +11,10 @@ delay that is never negative but jitters, sometimes by milliseconds (USB, schedu
    then up to four times keeps the points within 4 * 1.4826 * MAD (at least 50 µs) of the line and
    refits them by least squares: a stamp far early or far late cannot pull the fit.
 3. The drift ``b`` is fitted only once the buckets span ``min_drift_span_us`` (1 s); before that
-   the map is offset-only, the median of the bucket minima.
+   the map is offset-only, the median of the bucket minima. A fitted drift beyond
+   ``max_drift_ppm`` (1000 ppm; crystals drift by tens) is no clock drift but stamps that stopped
+   following time (a stalled or bursting publisher): the map is then offset-only too, so it stays
+   invertible (host stamps that stand still while sensor time runs would give ``b = -1000``).
 
 4. A pair more than ``jump_ns`` (200 ms) off the current map means a clock jumped (a stray time
    word at the stream's start, a restarted camera, a stepped host clock): the map starts over
@@ -69,6 +72,8 @@ class ClockMap:
         bucket_us: sensor time per bucket; one pair (the least delayed) is kept per bucket.
         window_buckets: the fit uses this many of the most recent buckets.
         min_drift_span_us: the drift is fitted only when the buckets span at least this long.
+        jump_ns: a pair this far off the map restarts it.
+        max_drift_ppm: a fitted drift beyond this is refused (the map stays offset-only).
     """
 
     def __init__(
@@ -78,6 +83,7 @@ class ClockMap:
         window_buckets: int = 600,
         min_drift_span_us: int = 1_000_000,
         jump_ns: int = 200_000_000,
+        max_drift_ppm: float = 1000.0,
     ) -> None:
         if bucket_us <= 0 or window_buckets < 2:
             msg = f"clock map needs bucket_us > 0 and window_buckets >= 2, got {bucket_us}, {window_buckets}"
@@ -85,6 +91,7 @@ class ClockMap:
         self._bucket_us = bucket_us
         self._min_drift_span_us = min_drift_span_us
         self._jump_ns = jump_ns
+        self._max_drift = max_drift_ppm / 1e3
         self.resets = 0
         """Times the map started over because a pair was more than ``jump_ns`` off it."""
         self._ref: tuple[int, int] | None = None
@@ -170,6 +177,10 @@ class ClockMap:
                 b, a = (float(v) for v in np.polyfit(xs, ys, 1))
             else:
                 a, b = float(np.median(ys)), 0.0
+        if abs(b) > self._max_drift:
+            a, b = float(np.median(y[keep])), 0.0
+            residuals = y - a
+            spread = _MAD_TO_SIGMA * float(np.median(np.abs(residuals[keep] - np.median(residuals[keep]))))
         self._fit = ClockFit(
             ref_sensor_us=self._ref[0],
             ref_host_ns=self._ref[1],

@@ -65,6 +65,23 @@ def test_clock_map_online_error_stays_small_from_the_first_second() -> None:
     assert worst_us < 400.0
 
 
+def test_clock_map_refuses_a_drift_no_clock_has() -> None:
+    """Stamps that stand still while sensor time runs (a stalled publisher) leave the map usable."""
+    clock = ClockMap(jump_ns=10_000_000_000)  # no restart: the fit itself must cope
+    for t in range(0, 2_000_000, 1_000):
+        clock.add(5_000_000 + t, 1_000_000_000)
+    assert clock.fit.drift_ppm == 0.0  # a slope of -1e6 ppm is refused, not inverted
+    assert isinstance(clock.to_sensor_us(1_500_000_000), int)
+    wrong = ClockMap(jump_ns=10_000_000_000)
+    for t in range(0, 2_000_000, 1_000):  # host stamps advancing at half speed: -500 000 ppm
+        wrong.add(5_000_000 + t, 1_000_000_000 + t * 500)
+    assert wrong.fit.drift_ppm == 0.0
+    fine = ClockMap()
+    for t in range(0, 2_000_000, 1_000):  # 200 ppm: a real (if poor) crystal, fitted
+        fine.add(5_000_000 + t, 1_000_000_000 + t * 1000 + t // 5)
+    assert fine.fit.drift_ppm == pytest.approx(200.0, abs=5.0)
+
+
 def test_clock_map_is_a_function_of_its_inputs() -> None:
     rng = np.random.default_rng(3)
     t_us, host_ns = _packet_pairs(3.0, rng)
