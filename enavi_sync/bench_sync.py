@@ -310,6 +310,7 @@ def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
     rclpy.init()
     player = rclpy.create_node("enavi_bench_player")
     executor = rclpy.executors.SingleThreadedExecutor()
+    spinner: threading.Thread | None = None
     try:
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         events_pub = player.create_publisher(EventPacket, "/event_camera/events", qos_profile_sensor_data)
@@ -356,6 +357,8 @@ def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
             node_process.kill()
             node_log = ""
         executor.shutdown(timeout_sec=1.0)
+        if spinner is not None:
+            spinner.join(timeout=5.0)  # a spinning thread left at exit aborts the interpreter
         player.destroy_node()
         try_shutdown()
     for line in (node_log or "").splitlines():

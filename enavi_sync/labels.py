@@ -113,7 +113,12 @@ class WindowAverager:
         return bool(self._times) and self._times[-1] > end_ns
 
     def average(self, start_ns: int, end_ns: int) -> Average:
-        """The label of the window (start_ns, end_ns]."""
+        """The label of the window (start_ns, end_ns]; a window with ``end_ns < start_ns`` is empty.
+
+        (Online, a clock-map restart can map a window's end before the previous window's end: such
+        a window holds no sample and gets the rule for windows without samples at ``end_ns``.)
+        """
+        start_ns = min(start_ns, end_ns)
         lo = bisect.bisect_right(self._times, start_ns)
         hi = bisect.bisect_right(self._times, end_ns)
         if hi > lo:

@@ -225,6 +225,11 @@ def test_odometry_mean_interpolation_and_unknown() -> None:
     assert not unknown.known and np.isnan(unknown.value).all()
     assert odom.average(0, 20_000_000).samples == 1  # (start, end]: 0 ms is not in it
     assert not odom.add(60_000_000, 9.0, 9.0) and odom.out_of_order == 1
+    # A window inverted on the host clock (end before start, after a clock-map restart online)
+    # holds no sample: the empty-window rule at its end, 30 ms between 20 and 40 ms.
+    inverted = odom.average(41_000_000, 30_000_000)
+    assert inverted.rule == "interpolated" and inverted.samples == 0
+    np.testing.assert_allclose(inverted.value, [0.3, -0.3], rtol=1e-6)
 
 
 def test_commands_hold_the_latest_command_for_a_while() -> None:
