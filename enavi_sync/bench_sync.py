@@ -518,6 +518,10 @@ def _report(
             f"{online.diagnostics.get('interpolated_triggers', '?')}, late odometry "
             f"{online.diagnostics.get('late_odometry_frames', '?')}, restarts "
             f"{online.diagnostics.get('restarts', '?')} |",
+            f"| frames pending in the node at the end / duplicates / host-time windows | "
+            f"{online.diagnostics.get('pending_frames', '?')} / "
+            f"{online.diagnostics.get('duplicate_frames', '?')} / "
+            f"{online.diagnostics.get('host_time_windows', '?')} |",
             f"| messages taken by the node: events / images / odometry / commands | "
             f"{online.diagnostics.get('received_events', '?')} / "
             f"{online.diagnostics.get('received_image', '?')} / "
