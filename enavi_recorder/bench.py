@@ -1,6 +1,7 @@
 """Recording benchmark: does ``enavi-recorder`` keep every message of the robot's full-rate streams?
 
-``python -m enavi_recorder.bench --duration-s 30`` starts two processes, as on the robot:
+``enavi-bench recorder --duration-s 30`` (also ``python -m enavi_recorder.bench``) starts two
+processes, as on the robot:
 
 - a *drivers* process publishing 1280x1024 rgb8 ``Image`` + ``CameraInfo`` at 30 Hz, EVT3
   ``EventPacket`` s at 1 kHz carrying 10 Mev/s (best effort, like metavision_driver) with the
@@ -259,7 +260,7 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
     log = (out / "recorder.log").open("w")
     recorder = subprocess.Popen(recorder_command, env=recorder_env, stdout=log, stderr=subprocess.STDOUT)
     drivers = subprocess.Popen(
-        [sys.executable, "-m", "enavi_recorder.bench", "--publish", *sys.argv[1:]],
+        [sys.executable, "-m", "enavi_recorder.bench", "--publish", *arguments.argv],
         env=env,
         stdout=subprocess.PIPE,
         text=True,
@@ -359,7 +360,7 @@ def _writer_only() -> dict[str, Any]:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m enavi_recorder.bench",
+        prog="enavi-bench recorder",
         description="Publish the robot's full-rate streams into enavi-recorder and check the bag.",
     )
     parser.add_argument("--duration-s", type=float, default=30.0, help="publishing time (default 30)")
@@ -392,6 +393,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the recording benchmark (or, with the hidden ``--publish``, its drivers process)."""
     arguments = _parser().parse_args(argv)
+    arguments.argv = list(sys.argv[1:] if argv is None else argv)  # handed on to the drivers process
     if arguments.publish:
         return _publish(arguments)
     if arguments.writer_only:

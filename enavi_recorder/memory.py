@@ -20,7 +20,7 @@ def tune_malloc() -> bool:
     by default glibc serves each from a new ``mmap``, whose pages fault in (zeroed) one by one
     and are unmapped again after the write. Measured on the writer alone (1 s of robot data:
     30 1280x1024 images + 1000 EventPackets): 0.13 s CPU by default, 0.07 s tuned
-    (``python -m enavi_recorder.bench --writer-only``).
+    (``enavi-bench recorder --writer-only``).
 
     Returns:
         True when both settings were taken (glibc); False elsewhere (nothing changed).
