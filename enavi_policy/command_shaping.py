@@ -34,6 +34,7 @@ import math
 
 from enavi_sync.cli import EnaviError
 from enavi_sync.node_support import check_parameters, parameter
+from enavi_teleop.core import slew  # one acceleration limit for the operator and the policy
 
 __all__ = [
     "ZERO",
@@ -48,7 +49,6 @@ __all__ = [
     "TeleopGate",
     "Velocity",
     "clamp_velocity",
-    "slew",
 ]
 
 _REPEAT_AFTER_PERIODS = 0.9  # a tick repeats the command when nothing went out for this long
@@ -133,34 +133,6 @@ def clamp_velocity(velocity: Velocity, max_linear_mps: float, max_angular_rps: f
         return max(-limit, min(limit, value))
 
     return Velocity(clip(velocity.linear_mps, max_linear_mps), clip(velocity.angular_rps, max_angular_rps))
-
-
-def slew(current: float, target: float, accel: float, decel: float, dt_s: float) -> float:
-    """Move ``current`` towards ``target`` within the acceleration limits over ``dt_s``.
-
-    Growing ``|value|`` is limited by ``accel``, shrinking it (towards zero, and down to zero
-    before a sign change) by ``decel``, both in units per second.
-
-    Args:
-        current: the value now.
-        target: the value wanted.
-        accel: largest rate of increase of the magnitude, units/s.
-        decel: largest rate of decrease of the magnitude, units/s.
-        dt_s: time step, s (>= 0).
-
-    Returns:
-        The next value.
-    """
-    if target == current:
-        return current
-    if current != 0.0 and (target * current < 0.0 or abs(target) < abs(current)):
-        stop_at = 0.0 if target * current < 0.0 else target
-        step = decel * dt_s
-        if abs(stop_at - current) > step:
-            return current - math.copysign(step, current)
-        return stop_at
-    step = accel * dt_s
-    return current + max(-step, min(step, target - current))
 
 
 class CommandShaper:
