@@ -6,18 +6,22 @@ All kernels share one decoder state (an int64 array, indices ``S_*``) and one se
 (an int64 array, indices ``C_*``), so a stream can be decoded partly into arrays, partly into a
 histogram and partly by the trigger scan, with the same result as one decoder.
 
-Why the main loop looks the way it does (measured; a plain ``if``/``elif`` state machine runs at
-half the speed): in real streams ADDR_Y, ADDR_X and TIME_LOW are almost every word (87 % in the
-real recording, more at high rates), in no predictable order, so a branch on the type
-mispredicts about once per word. Those three types therefore share one branch-free inner loop:
-each such word writes an output slot unconditionally and advances the output count by "this was
-an in-bounds ADDR_X" (0 or 1); y, the time and the counters update through bit masks (written as
-masks, not ``a if c else b``, which numba lowers to branches). Word-type counts for the three
-are packed into one 64-bit accumulator of 16-bit fields, flushed every 65535 words, so the
-inner loop carries only seven values and keeps them all in registers. Everything else
-(TIME_HIGH, vectors, triggers, OTHERS, CONTINUED, unknown codes) leaves the inner loop for one
+Why the main loops look the way they do (measured; a plain ``if``/``elif`` state machine runs at
+half the speed): in real streams ADDR_Y, ADDR_X, TIME_LOW and re-sent TIME_HIGH words are almost
+every word (99 % in the real recording: the EVK4 repeats TIME_HIGH every 16 µs, which is one
+word in nine there), in no predictable order, so a branch on the type mispredicts about once
+per word. Those words therefore share one branch-free inner loop, left only for a word of
+another type (or a TIME_HIGH that changes the high part): each such word writes an output slot
+unconditionally and advances the output count by "this was an in-bounds ADDR_X" (0 or 1); the
+row, the time and the counters update through selects (the time as ``t if not TIME_LOW else
+tbase | low``, one cycle on the time's dependency chain). A row's table entry is loaded at every
+word, because LLVM turns a load under a condition into a mispredicted branch. Word-type counts
+and time steps back are packed into one 64-bit accumulator of 10-bit fields, flushed every 1023
+words, so the inner loop keeps all its values in registers. Everything else (vectors,
+triggers, OTHERS, CONTINUED, unknown codes, a new TIME_HIGH) leaves the inner loop for one
 rarely taken branch. Indexing goes through unsigned integers, which spares numba's
-negative-index wraparound code. An output slot is 16 bytes, written as two 64-bit stores.
+negative-index wraparound code, and compares whose results are added are unsigned, which
+numba adds with a carry. An output slot is 16 bytes, written as two 64-bit stores.
 
 Output capacity: the caller guarantees ``capacity - n >= words left`` when a call starts; ADDR_X
 keeps that invariant (one word, at most one event), and a vector word checks it before it writes
@@ -60,6 +64,7 @@ LOOP_THRESHOLD = 2048  # OpenEB's rule: a loop when previous high >= new high + 
 
 
 _U = np.uint64  # unsigned indices spare numba's negative-index wraparound code
+_BITS_SET = np.array([bin(mask).count("1") for mask in range(1 << 12)], dtype=np.uint8)  # of a vector mask
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -101,28 +106,25 @@ def _skip_to_time_high(
     return pos
 
 
-_FIELD_Y = 0  # accumulator fields (16 bits each): ADDR_Y words,
-_FIELD_X = 16  # ADDR_X words,
-_FIELD_BACK = 32  # TIME_LOW words that stepped back,
-_FIELD_TL = 48  # TIME_LOW words.
-_BLOCK_WORDS = 65535  # words per accumulator flush (a field must not overflow)
+# Word counts of the inner loops, packed into one int64 of 12-bit fields at type * _FIELD_BITS:
+# ADDR_Y (type 0), ADDR_X (2), TIME_LOW (6), re-sent TIME_HIGH (8), and time steps back.
+_FIELD_BITS = 5
+_FIELD_Y = 0x0 * _FIELD_BITS
+_FIELD_X = 0x2 * _FIELD_BITS
+_FIELD_BACK = 0x4 * _FIELD_BITS  # time words that stepped back (type 4 words are not counted here)
+_FIELD_TL = 0x6 * _FIELD_BITS
+_FIELD_TH = 0x8 * _FIELD_BITS
+_FIELD_MASK = (1 << _FIELD_BITS * 2) - 1
+_BLOCK_WORDS = _FIELD_MASK  # words per accumulator flush (a field must not overflow)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _flush(acc: int, counts: npt.NDArray[np.int64]) -> None:
-    counts[0x0] += (acc >> _FIELD_Y) & 0xFFFF
-    counts[0x2] += (acc >> _FIELD_X) & 0xFFFF
-    counts[C_TIME_BACKWARDS] += (acc >> _FIELD_BACK) & 0xFFFF
-    counts[0x6] += (acc >> _FIELD_TL) & 0xFFFF
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _popcount(mask: int) -> int:
-    count = 0
-    while mask:
-        mask &= mask - 1
-        count += 1
-    return count
+    counts[0x0] += (acc >> _FIELD_Y) & _FIELD_MASK
+    counts[0x2] += (acc >> _FIELD_X) & _FIELD_MASK
+    counts[0x6] += (acc >> _FIELD_TL) & _FIELD_MASK
+    counts[C_TIME_BACKWARDS] += (acc >> _FIELD_BACK) & _FIELD_MASK
+    counts[TYPE_TIME_HIGH] += (acc >> _FIELD_TH) & _FIELD_MASK
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -137,13 +139,24 @@ def _time_high_value(payload: int, high: int, tbase: int, t: int) -> tuple[int, 
     return new_tbase, new_t, loop
 
 
+ROW_X_LIMIT_SHIFT = 40  # row table entries: y << 16 | x limit << ROW_X_LIMIT_SHIFT
+
+
+def row_table(width: int, height: int) -> npt.NDArray[np.int64]:
+    """The table :func:`decode_arrays` reads at each ADDR_Y: for every 11-bit y, ``y << 16``
+    (the row's place in an output record) and the row's x limit (``width``, or 0 for a row
+    outside the sensor) above bit ``ROW_X_LIMIT_SHIFT``."""
+    y = np.arange(2048, dtype=np.int64)
+    return (y << 16) | (np.where(y < height, width, 0).astype(np.int64) << ROW_X_LIMIT_SHIFT)
+
+
 @numba.njit(cache=True, nogil=True)
 def decode_arrays(
     words: npt.NDArray[np.uint16],
     pos: int,
     end: int,
     width: int,
-    height: int,
+    rows: npt.NDArray[np.int64],
     out: npt.NDArray[np.uint64],
     n_out: int,
     trig_out: npt.NDArray[np.uint64],
@@ -155,9 +168,10 @@ def decode_arrays(
 
     ``out`` is the flat uint64 view of the CD records: row i is ``out[2i]`` = time and
     ``out[2i+1]`` = ``x | y << 16 | p << 32`` (the memory of an aligned (t, x, y, p) record).
-    ``trig_out`` likewise: time, ``value | id << 8``. The caller guarantees
-    ``len(out) / 2 - n_out >= end - pos``. Returns (position reached, CD rows, trigger rows);
-    the position is short of ``end`` only when an output is full.
+    ``trig_out`` likewise: time, ``value | id << 8``. ``rows`` is :func:`row_table` of the
+    sensor size. The caller guarantees ``len(out) / 2 - n_out >= end - pos``. Returns
+    (position reached, CD rows, trigger rows); the position is short of ``end`` only when an
+    output is full.
     """
     pos = _skip_to_time_high(words, pos, end, state, counts)
     capacity = out.shape[0] // 2
@@ -165,8 +179,7 @@ def decode_arrays(
     t = int(state[S_T])
     tbase = int(state[S_TBASE])
     high = int(state[S_HIGH])
-    y16 = int(state[S_Y]) << 16
-    height16 = height << 16  # y16 < height16: y is in bounds (no y-bounds state to carry)
+    y = int(state[S_Y])
     base_x = int(state[S_BASE_X])
     pol = int(state[S_POL])
     n = n_out
@@ -178,20 +191,23 @@ def decode_arrays(
         block_end = min(end, i + _BLOCK_WORDS)
         acc = 0
         while i < block_end:
+            resent_high = (TYPE_TIME_HIGH << 12) | high
             while i < block_end:
                 w = _word(words, i)
                 ty = w >> 12
-                if not (FAST_TYPES >> ty) & 1:
+                if not (((FAST_TYPES >> ty) & 1) | (w == resent_high)):
                     break
-                payload = w & 0xFFF
-                x = payload & 0x7FF
+                # The row's table entry, read at every word: a load only at ADDR_Y words would
+                # compile to a branch, mispredicted at about every ADDR_Y.
+                y = y if ty != 0x0 else w & 0x7FF
+                row = int(rows[_U(y)])
                 out[_U(2 * n)] = t
-                out[_U(2 * n + 1)] = x | y16 | ((w & 0x800) << 21)
-                n += (ty == 0x2) & (x < width) & (y16 < height16)
-                new_t = tbase | payload
-                acc += (1 << (ty << 3)) + (int((ty == 0x6) & (new_t < t)) << _FIELD_BACK)
-                t = t ^ ((t ^ new_t) & -int(ty == 0x6))
-                y16 = y16 ^ ((y16 ^ (x << 16)) & -int(ty == 0x0))
+                out[_U(2 * n + 1)] = (w & 0x7FF) | ((w & 0x800) << 21) | (row & 0xFFFFFFFF)
+                # (Unsigned compares: numba adds them with a carry, no flag-to-register steps.)
+                n += _U((w ^ 0x2000) & 0xF7FF) < _U(row >> ROW_X_LIMIT_SHIFT)
+                new_t = t if ty != 0x6 else tbase | (w & 0xFFF)  # a select: one cycle on t's chain
+                acc += (1 << (ty * _FIELD_BITS)) + (int(_U(new_t) < _U(t)) << _FIELD_BACK)
+                t = new_t
                 i += 1
             if i >= block_end:
                 break
@@ -212,20 +228,21 @@ def decode_arrays(
                 counts[ty] += 1
                 bits = 12 if ty == 0x4 else 8
                 mask = payload if ty == 0x4 else payload & 0xFF
-                row = y16 | (pol << 32)
+                row = int(rows[_U(y)])
+                record = (row & 0xFFFFFFFF) | (pol << 32)
                 n_before = n
-                y_inside = y16 < height16
+                y_inside = (row >> ROW_X_LIMIT_SHIFT) != 0
                 if y_inside and base_x + bits <= width:
                     for k in range(bits):
                         out[_U(2 * n)] = t
-                        out[_U(2 * n + 1)] = row | (base_x + k)
+                        out[_U(2 * n + 1)] = record | (base_x + k)
                         n += (mask >> k) & 1
                 else:
                     for k in range(bits):
                         if (mask >> k) & 1:
                             if y_inside and base_x + k < width:
                                 out[_U(2 * n)] = t
-                                out[_U(2 * n + 1)] = row | (base_x + k)
+                                out[_U(2 * n + 1)] = record | (base_x + k)
                                 n += 1
                             else:
                                 counts[C_OUT_OF_BOUNDS] += 1
@@ -253,7 +270,7 @@ def decode_arrays(
     state[S_T] = t
     state[S_TBASE] = tbase
     state[S_HIGH] = high
-    state[S_Y] = y16 >> 16
+    state[S_Y] = y
     state[S_BASE_X] = base_x
     state[S_POL] = pol
     return i, n, n_trig
@@ -283,7 +300,7 @@ STAGE_CELLS = 4096  # histogram cells staged between two increment passes (fits 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _add_staged(
     hist: npt.NDArray[np.uint16] | npt.NDArray[np.uint32],
-    stage: npt.NDArray[np.int64],
+    stage: npt.NDArray[np.int32],
     n: int,
     max_count: int,
     counts: npt.NDArray[np.int64],
@@ -315,7 +332,7 @@ def decode_histogram(
     lut: npt.NDArray[np.int32] | None,
     hist: npt.NDArray[np.uint16] | npt.NDArray[np.uint32],
     max_count: int,
-    stage: npt.NDArray[np.int64],
+    stage: npt.NDArray[np.int32],
     limit_us: int,
     end_at_edge: int,
     trig_out: npt.NDArray[np.uint64],
@@ -336,9 +353,9 @@ def decode_histogram(
     ``max_count``. ``lut=None`` compiles a separate, separable-only kernel.
 
     The decode loop writes the cell of every ADDR_X event, whatever it is, into ``stage``
-    (``STAGE_CELLS`` long), branch-free like :func:`decode_arrays` but lighter: no bounds test,
-    and the current row's offset carried instead of y (y is recovered at the end from the last
-    ADDR_Y word). A second tight loop adds the staged cells when the stage fills and at the end,
+    (``STAGE_CELLS`` long, int32), branch-free like :func:`decode_arrays` but lighter: no
+    bounds test (the tables carry it), and the end-of-window test folded into the loop's one
+    exit test. A second tight loop adds the staged cells when the stage fills and at the end,
     and counts the out-of-bounds and unmapped ones. Incrementing inside the decode loop costs a
     branch or a read-modify-write per word; staged, the fused path runs about twice as fast.
 
@@ -360,8 +377,7 @@ def decode_histogram(
     t = int(state[S_T])
     tbase = int(state[S_TBASE])
     high = int(state[S_HIGH])
-    y_start = int(state[S_Y])
-    row = int(row_offset[_U(y_start)])
+    y = int(state[S_Y])
     base_x = int(state[S_BASE_X])
     pol = int(state[S_POL])
     counted = 0
@@ -378,34 +394,33 @@ def decode_histogram(
                 n = 0
             # Each fast word stages at most one cell: bound the inner loop by the room left.
             inner_end = min(block_end, i + (stage_limit - n))
+            resent_high = (TYPE_TIME_HIGH << 12) | high
             while i < inner_end:
                 w = _word(words, i)
                 ty = w >> 12
-                if not (FAST_TYPES >> ty) & 1:
+                # One branch for both exits (a word of another type, a TIME_LOW past the end):
+                # as a mask and a single test, so that the time is not taken on a branch.
+                new_t = t if ty != 0x6 else tbase | (w & 0xFFF)
+                if not ((((FAST_TYPES >> ty) & 1) | (w == resent_high)) & (new_t <= limit)):
                     break
-                payload = w & 0xFFF
-                new_t = tbase | payload
-                is_tl = ty == 0x6
-                if is_tl & (new_t > limit):
-                    status = STOP_WINDOW_END
-                    break
-                x = payload & 0x7FF
+                y = y if ty != 0x0 else w & 0x7FF  # the row's offset is read at every word:
+                row = int(row_offset[_U(y)])  # a load at ADDR_Y words only would be a branch
                 if lut is None:
-                    stage[_U(n)] = row + int(payload_offset[_U(payload)])
+                    stage[_U(n)] = row + int(payload_offset[_U(w & 0xFFF)])
                 else:
-                    stage[_U(n)] = int(lut[_U(row + x)]) + int(payload_offset[_U(payload)])
+                    stage[_U(n)] = int(lut[_U(row + (w & 0x7FF))]) + int(payload_offset[_U(w & 0xFFF)])
                 n += ty == 0x2
-                acc += (1 << (ty << 3)) + (int(is_tl & (new_t < t)) << _FIELD_BACK)
-                t = t ^ ((t ^ new_t) & -int(is_tl))
-                row = row ^ ((row ^ int(row_offset[_U(x)])) & -int(ty == 0x0))
+                acc += (1 << (ty * _FIELD_BITS)) + (int(_U(new_t) < _U(t)) << _FIELD_BACK)
+                t = new_t
                 i += 1
-            if status != STOP_END_OF_INPUT:
-                break
             if i >= inner_end:
                 continue
             w = _word(words, i)
             ty = w >> 12
             payload = w & 0xFFF
+            if ty == 0x6:
+                status = STOP_WINDOW_END
+                break
             if ty == TYPE_TIME_HIGH:
                 new_tbase, new_t, loop = _time_high_value(payload, high, tbase, t)
                 if new_t > limit:
@@ -420,6 +435,7 @@ def decode_histogram(
                 bits = 12 if ty == 0x4 else 8
                 mask = payload if ty == 0x4 else payload & 0xFF
                 polarity_bit = pol << 11
+                row = int(row_offset[_U(y)])
                 if base_x + bits <= 2048:
                     for k in range(bits):
                         x = base_x + k
@@ -469,19 +485,65 @@ def decode_histogram(
     state[S_T] = t
     state[S_TBASE] = tbase
     state[S_HIGH] = high
-    state[S_Y] = _last_y(words, pos, i, y_start)
+    state[S_Y] = y
     state[S_BASE_X] = base_x
     state[S_POL] = pol
     return i, counted, n_trig, status, closing
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _last_y(words: npt.NDArray[np.uint16], start: int, stop: int, y: int) -> int:
-    """The row after ``words[start:stop]``: the last ADDR_Y word's, else ``y``."""
-    for k in range(stop - 1, start - 1, -1):
+@numba.njit(cache=True, nogil=True)
+def _count_run(
+    words: npt.NDArray[np.uint16],
+    start: int,
+    stop: int,
+    width: int,
+    height: int,
+    y: int,
+    counts: npt.NDArray[np.int64],
+) -> int:
+    """Count the words and CD events of a run of ADDR_Y, ADDR_X, TIME_LOW and re-sent TIME_HIGH
+    words, starting at row ``y``; return the row after it.
+
+    One loop with no state from word to word (LLVM vectorizes it) counts the words by type,
+    the ADDR_X words with x in bounds and the ADDR_Y words with y in bounds. When every row of
+    the run is in bounds, the first is the in-bounds CD count; otherwise a second loop follows
+    the rows.
+    """
+    y_words = 0
+    x_words = 0
+    low_words = 0
+    x_inside = 0
+    y_inside = 0
+    for k in range(start, stop):
         w = _word(words, k)
-        if (w >> 12) == 0x0:
-            return w & 0x7FF
+        ty = w >> 12
+        y_words += ty == 0x0
+        x_words += ty == 0x2
+        low_words += ty == 0x6
+        x_inside += ((w ^ 0x2000) & 0xF7FF) < width
+        y_inside += (w & 0xF7FF) < height
+    counts[0x0] += y_words
+    counts[0x2] += x_words
+    counts[0x6] += low_words
+    counts[TYPE_TIME_HIGH] += (stop - start) - y_words - x_words - low_words
+    if y_inside == y_words and y < height:
+        inside = x_inside
+        if y_words:
+            k = stop - 1
+            while (_word(words, k) >> 12) != 0x0:
+                k -= 1
+            y = _word(words, k) & 0x7FF
+    else:
+        inside = 0
+        for k in range(start, stop):
+            w = _word(words, k)
+            ty = w >> 12
+            if ty == 0x0:
+                y = w & 0x7FF
+            elif ty == 0x2 and (w & 0x7FF) < width and y < height:
+                inside += 1
+    counts[C_CD] += inside
+    counts[C_OUT_OF_BOUNDS] += x_words - inside
     return y
 
 
@@ -501,6 +563,10 @@ def scan_triggers(
 
     CD events are counted (in bounds or not) but not output. Returns (position reached, trigger
     rows); the position is short of ``end`` only when the trigger output is full.
+
+    The loop that follows the time looks at nothing else: it runs over ADDR_Y, ADDR_X,
+    TIME_LOW and re-sent TIME_HIGH words (nearly all of them) carrying only the time, and
+    leaves the counting of each such run to :func:`_count_run`.
     """
     pos = _skip_to_time_high(words, pos, end, state, counts)
     trig_capacity = trig_out.shape[0] // 2
@@ -508,80 +574,56 @@ def scan_triggers(
     tbase = int(state[S_TBASE])
     high = int(state[S_HIGH])
     y = int(state[S_Y])
-    xlim = width if y < height else 0
     base_x = int(state[S_BASE_X])
-    full = False
     i = pos
-    while i < end and not full:
-        block_start = i
-        block_end = min(end, i + _BLOCK_WORDS)
-        rare = 0
-        acc = 0
-        while i < block_end:
-            while i < block_end:
-                w = _word(words, i)
-                ty = w >> 12
-                if not (FAST_TYPES >> ty) & 1:
-                    break
-                payload = w & 0xFFF
-                x = payload & 0x7FF
-                new_t = tbase | payload
-                is_tl = ty == 0x6
-                acc += (
-                    ((1 << (ty << 3)) & ~1)
-                    + ((ty == 0x2) & (x < xlim))
-                    + (int(is_tl & (new_t < t)) << _FIELD_BACK)
-                )
-                t = t ^ ((t ^ new_t) & -int(is_tl))
-                mask_y = -int(ty == 0x0)
-                y = y ^ ((y ^ x) & mask_y)
-                xlim = xlim ^ ((xlim ^ (width & -int(x < height))) & mask_y)
-                i += 1
-            if i >= block_end:
-                break
+    while i < end:
+        run_start = i
+        resent_high = (TYPE_TIME_HIGH << 12) | high
+        back = 0
+        while i < end:
             w = _word(words, i)
             ty = w >> 12
-            payload = w & 0xFFF
-            if ty == TYPE_TIME_HIGH:
-                new_tbase, new_t, loop = _time_high_value(payload, high, tbase, t)
-                counts[C_LOOPS] += loop
-                counts[C_TIME_BACKWARDS] += new_t < t
-                tbase = new_tbase
-                t = new_t
-                high = payload
-            elif ty == 0x4 or ty == 0x5:
-                bits = 12 if ty == 0x4 else 8
-                mask = payload if ty == 0x4 else payload & 0xFF
-                for k in range(bits):
-                    if (mask >> k) & 1:
-                        if xlim != 0 and base_x + k < width:
-                            counts[C_CD] += 1
-                        else:
-                            counts[C_OUT_OF_BOUNDS] += 1
-                base_x += bits
-            elif ty == 0x3:
-                base_x = payload & 0x7FF
-                state[S_POL] = payload >> 11
-            elif ty == 0xA:
-                if n_trig >= trig_capacity:
-                    full = True
-                    break
-                counts[C_TRIGGERS] += 1
-                trig_out[_U(2 * n_trig)] = t
-                trig_out[_U(2 * n_trig + 1)] = (payload & 1) | (((payload >> 8) & 0xF) << 8)
-                n_trig += 1
-            counts[ty] += 1
-            rare += 1
+            if not (((FAST_TYPES >> ty) & 1) | (w == resent_high)):
+                break
+            new_t = t if ty != 0x6 else tbase | (w & 0xFFF)
+            back += _U(new_t) < _U(t)
+            t = new_t
             i += 1
-        x_in_block = (acc >> _FIELD_X) & 0xFFFF
-        tl_in_block = (acc >> _FIELD_TL) & 0xFFFF
-        inside = acc & 0xFFFF
-        counts[0x0] += (i - block_start) - rare - x_in_block - tl_in_block
-        counts[0x2] += x_in_block
-        counts[0x6] += tl_in_block
-        counts[C_TIME_BACKWARDS] += (acc >> _FIELD_BACK) & 0xFFFF
-        counts[C_CD] += inside
-        counts[C_OUT_OF_BOUNDS] += x_in_block - inside
+        counts[C_TIME_BACKWARDS] += back
+        if i > run_start:
+            y = _count_run(words, run_start, i, width, height, y, counts)
+        if i >= end:
+            break
+        w = _word(words, i)
+        ty = w >> 12
+        payload = w & 0xFFF
+        if ty == TYPE_TIME_HIGH:
+            new_tbase, new_t, loop = _time_high_value(payload, high, tbase, t)
+            counts[C_LOOPS] += loop
+            counts[C_TIME_BACKWARDS] += new_t < t
+            tbase = new_tbase
+            t = new_t
+            high = payload
+        elif ty == 0x4 or ty == 0x5:
+            bits = 12 if ty == 0x4 else 8
+            mask = payload if ty == 0x4 else payload & 0xFF
+            columns_inside = min(bits, max(0, width - base_x)) if y < height else 0
+            inside = int(_BITS_SET[_U(mask & ((1 << columns_inside) - 1))])
+            counts[C_CD] += inside
+            counts[C_OUT_OF_BOUNDS] += int(_BITS_SET[_U(mask)]) - inside
+            base_x += bits
+        elif ty == 0x3:
+            base_x = payload & 0x7FF
+            state[S_POL] = payload >> 11
+        elif ty == 0xA:
+            if n_trig >= trig_capacity:
+                break
+            counts[C_TRIGGERS] += 1
+            trig_out[_U(2 * n_trig)] = t
+            trig_out[_U(2 * n_trig + 1)] = (payload & 1) | (((payload >> 8) & 0xF) << 8)
+            n_trig += 1
+        counts[ty] += 1
+        i += 1
     state[S_T] = t
     state[S_TBASE] = tbase
     state[S_HIGH] = high

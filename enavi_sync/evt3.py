@@ -381,6 +381,7 @@ class Evt3Decoder:
             raise ValueError(msg)
         self.width: Final = int(width)
         self.height: Final = int(height)
+        self._rows = _dec.row_table(self.width, self.height)
         self.reset()
 
     def reset(self) -> None:
@@ -391,7 +392,7 @@ class Evt3Decoder:
         self._bytes_fed = 0
         self._pending: collections.deque[npt.NDArray[np.uint16]] = collections.deque()
         self._pending_pos = 0
-        self._stage = np.empty(_dec.STAGE_CELLS, dtype=np.int64)
+        self._stage = np.empty(_dec.STAGE_CELLS, dtype=np.int32)
 
     @property
     def stats(self) -> Evt3Stats:
@@ -506,7 +507,7 @@ class Evt3Decoder:
             # The common case, a driver packet: one call, one plain allocation, no growth.
             cd = np.empty(2 * (end - pos + 16), dtype=np.uint64)
             done, n_cd, n_trig = _dec.decode_arrays(
-                words, pos, end, self.width, self.height, cd, 0, triggers, 0, self._state, self._counts
+                words, pos, end, self.width, self._rows, cd, 0, triggers, 0, self._state, self._counts
             )
             if done == end:
                 cd.resize(2 * n_cd, refcheck=False)
@@ -524,7 +525,7 @@ class Evt3Decoder:
             rows.reserve(n_cd + (slice_end - pos) + 16)
             buffer = rows.buffer()
             done, n_cd, n_trig = _dec.decode_arrays(
-                words, pos, slice_end, self.width, self.height, buffer, n_cd, triggers, n_trig,
+                words, pos, slice_end, self.width, self._rows, buffer, n_cd, triggers, n_trig,
                 self._state, self._counts,
             )  # fmt: skip
             del buffer  # a mapped buffer cannot grow while a view of it is alive
