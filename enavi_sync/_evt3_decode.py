@@ -143,9 +143,11 @@ ROW_X_LIMIT_SHIFT = 40  # row table entries: y << 16 | x limit << ROW_X_LIMIT_SH
 
 
 def row_table(width: int, height: int) -> npt.NDArray[np.int64]:
-    """The table :func:`decode_arrays` reads at each ADDR_Y: for every 11-bit y, ``y << 16``
-    (the row's place in an output record) and the row's x limit (``width``, or 0 for a row
-    outside the sensor) above bit ``ROW_X_LIMIT_SHIFT``."""
+    """The row table of :func:`decode_arrays`, one entry for every 11-bit y.
+
+    An entry holds ``y << 16`` (the row's place in an output record) and, from bit
+    ``ROW_X_LIMIT_SHIFT`` up, the row's x limit: ``width``, or 0 for a row outside the sensor.
+    """
     y = np.arange(2048, dtype=np.int64)
     return (y << 16) | (np.where(y < height, width, 0).astype(np.int64) << ROW_X_LIMIT_SHIFT)
 
@@ -204,7 +206,7 @@ def decode_arrays(
                 out[_U(2 * n)] = t
                 out[_U(2 * n + 1)] = (w & 0x7FF) | ((w & 0x800) << 21) | (row & 0xFFFFFFFF)
                 # (Unsigned compares: numba adds them with a carry, no flag-to-register steps.)
-                n += _U((w ^ 0x2000) & 0xF7FF) < _U(row >> ROW_X_LIMIT_SHIFT)
+                n += int(_U((w ^ 0x2000) & 0xF7FF) < _U(row >> ROW_X_LIMIT_SHIFT))
                 new_t = t if ty != 0x6 else tbase | (w & 0xFFF)  # a select: one cycle on t's chain
                 acc += (1 << (ty * _FIELD_BITS)) + (int(_U(new_t) < _U(t)) << _FIELD_BACK)
                 t = new_t
@@ -501,8 +503,10 @@ def _count_run(
     y: int,
     counts: npt.NDArray[np.int64],
 ) -> int:
-    """Count the words and CD events of a run of ADDR_Y, ADDR_X, TIME_LOW and re-sent TIME_HIGH
-    words, starting at row ``y``; return the row after it.
+    """Count the words and CD events of a run of fast words (see :func:`scan_triggers`).
+
+    The run holds only ADDR_Y, ADDR_X, TIME_LOW and re-sent TIME_HIGH words and starts at row
+    ``y``; returns the row after it.
 
     One loop with no state from word to word (LLVM vectorizes it) counts the words by type,
     the ADDR_X words with x in bounds and the ADDR_Y words with y in bounds. When every row of
@@ -586,7 +590,7 @@ def scan_triggers(
             if not (((FAST_TYPES >> ty) & 1) | (w == resent_high)):
                 break
             new_t = t if ty != 0x6 else tbase | (w & 0xFFF)
-            back += _U(new_t) < _U(t)
+            back += int(_U(new_t) < _U(t))
             t = new_t
             i += 1
         counts[C_TIME_BACKWARDS] += back

@@ -356,6 +356,7 @@ _EDGE_MODES: Final[Mapping[str | None, int]] = {
     "falling": _dec.EDGE_FALLING,
     "any": _dec.EDGE_ANY,
 }
+_BAD_EDGE_MODE: Final = -99
 _HISTOGRAM_MAX: Final[Mapping[np.dtype[Any], int]] = {
     np.dtype(np.uint16): 0xFFFF,
     np.dtype(np.uint32): 0xFFFFFFFF,
@@ -393,6 +394,8 @@ class Evt3Decoder:
         self._pending: collections.deque[npt.NDArray[np.uint16]] = collections.deque()
         self._pending_pos = 0
         self._stage = np.empty(_dec.STAGE_CELLS, dtype=np.int32)
+        self._window_triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)  # scratch
+        self._trigger_rows = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)  # scratch
 
     @property
     def stats(self) -> Evt3Stats:
@@ -502,7 +505,7 @@ class Evt3Decoder:
         self, words: npt.NDArray[np.uint16], pos: int
     ) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
         end = words.size
-        triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
+        triggers = self._trigger_rows  # scratch; the rows found are copied out
         if end - pos <= _SLICE_WORDS:
             # The common case, a driver packet: one call, one plain allocation, no growth.
             cd = np.empty(2 * (end - pos + 16), dtype=np.uint64)
@@ -511,8 +514,7 @@ class Evt3Decoder:
             )
             if done == end:
                 cd.resize(2 * n_cd, refcheck=False)
-                triggers.resize(2 * n_trig, refcheck=False)
-                return np.frombuffer(cd, CD_DTYPE), np.frombuffer(triggers, TRIGGER_DTYPE)
+                return np.frombuffer(cd, CD_DTYPE), _trigger_records(triggers, n_trig)
             rows = _Rows(cd)
             pos = done
         else:
@@ -535,8 +537,7 @@ class Evt3Decoder:
                 else:  # vectors outran one event per word: room for 2 per word left in the slice
                     rows.reserve(n_cd + 2 * (slice_end - done) + 16)
             pos = done
-        triggers.resize(2 * n_trig, refcheck=False)
-        return np.frombuffer(rows.finish(n_cd), CD_DTYPE), np.frombuffer(triggers, TRIGGER_DTYPE)
+        return np.frombuffer(rows.finish(n_cd), CD_DTYPE), _trigger_records(triggers, n_trig)
 
     def scan_triggers(self, data: Any = b"") -> npt.NDArray[np.void]:
         """Decode the next piece of the stream for time and trigger edges only (no CD output).
@@ -551,11 +552,11 @@ class Evt3Decoder:
             The trigger edges (``TRIGGER_DTYPE``) in this piece, in stream order.
         """
         words = self._take_words(data)
-        pieces = self._drain(words) if self._pending else [(words, 0)]
+        pieces = self._drain(words) if self._pending else ((words, 0),)
         parts = []
+        triggers = self._trigger_rows  # scratch; the rows found are copied out
         for piece, start in pieces:
             pos, end = start, piece.size
-            triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
             n_trig = 0
             while True:
                 pos, n_trig = _dec.scan_triggers(
@@ -563,9 +564,8 @@ class Evt3Decoder:
                 )
                 if pos >= end:
                     break
-                triggers = _grown(triggers)
-            triggers.resize(2 * n_trig, refcheck=False)
-            parts.append(np.frombuffer(triggers, TRIGGER_DTYPE))
+                triggers = self._trigger_rows = _grown(triggers)
+            parts.append(_trigger_records(triggers, n_trig))
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def decode_window(
@@ -611,34 +611,35 @@ class Evt3Decoder:
         """
         if data is not None:
             self.push(data)
-        if end_at_edge not in _EDGE_MODES:
+        edge_mode = _EDGE_MODES.get(end_at_edge, _BAD_EDGE_MODE)
+        if edge_mode == _BAD_EDGE_MODE:
             msg = f"end_at_edge must be 'rising', 'falling', 'any' or None, not {end_at_edge!r}"
             raise ValueError(msg)
-        if (pixel_map.sensor_width, pixel_map.sensor_height) != (self.width, self.height):
+        if pixel_map.sensor_width != self.width or pixel_map.sensor_height != self.height:
             msg = (
                 f"pixel map is for a {pixel_map.sensor_width}x{pixel_map.sensor_height} sensor, "
                 f"the decoder for {self.width}x{self.height}"
             )
             raise ValueError(msg)
         flat, stride_row, stride_column, on_offset, off_offset = _histogram_layout(histogram, pixel_map)
-        max_count = _HISTOGRAM_MAX[histogram.dtype]
         limit = _dec.NO_LIMIT if end_t_us is None else int(end_t_us)
-        edge_mode = _EDGE_MODES[end_at_edge]
-        earlier_edge_end = int(self._state[_dec.S_LIMIT])  # an edge met by an earlier call
-        triggers, counted, closing, complete = self._run_window(
-            (flat, max_count), pixel_map._kernel_tables(stride_row, stride_column, on_offset, off_offset),
+        earlier_edge_end = self._state.item(_dec.S_LIMIT)  # an edge met by an earlier call
+        n_trig, counted, closing, complete = self._run_window(
+            (flat, _HISTOGRAM_MAX[histogram.dtype]),
+            pixel_map._kernel_tables(stride_row, stride_column, on_offset, off_offset),
             limit, edge_mode,
         )  # fmt: skip
-        window_end = min(limit, earlier_edge_end, int(self._state[_dec.S_LIMIT]))
+        window_end = min(limit, earlier_edge_end, self._state.item(_dec.S_LIMIT))
+        rows = self._window_triggers
         if closing >= 0:
-            window_end = min(window_end, int(triggers[2 * closing]))
+            window_end = min(window_end, rows.item(2 * closing))
         return WindowResult(
             complete=complete,
             events=counted,
-            triggers=np.frombuffer(triggers, TRIGGER_DTYPE),
+            triggers=_trigger_records(rows, n_trig),
             end_t_us=None if window_end == _dec.NO_LIMIT else window_end,
             closing_edge=None if closing < 0 else closing,
-            t_us=self._time_us(),
+            t_us=self._state.item(_dec.S_T) if self._state.item(_dec.S_STARTED) else None,
         )
 
     def _run_window(
@@ -647,41 +648,37 @@ class Evt3Decoder:
         tables: tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32] | None],
         limit: int,
         edge_mode: int,
-    ) -> tuple[npt.NDArray[np.uint64], int, int, bool]:
-        """Run the histogram kernel over the pending input: (trigger rows, events, closing, complete)."""
+    ) -> tuple[int, int, int, bool]:
+        """Run the histogram kernel over the pending input into ``self._window_triggers``.
+
+        Returns (trigger rows, events, closing row or -1, complete).
+        """
         flat, max_count = output
         row_offset, payload_offset, lut = tables
-        triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)
-        n_trig = 0
-        counted = 0
+        pending = self._pending
+        n_trig = counted = 0
         closing = -1
-        complete = False
-        while self._pending or not complete:
-            if self._pending:
-                words, pos = self._pending[0], self._pending_pos
-            else:
-                words, pos = _NO_WORDS, 0
+        while True:
+            words, pos = (pending[0], self._pending_pos) if pending else (_NO_WORDS, 0)
             pos, events, n_trig, status, closing_here = _dec.decode_histogram(
                 words, pos, words.size, row_offset, payload_offset, lut, flat, max_count, self._stage,
-                limit, edge_mode, triggers, n_trig, self._state, self._counts,
+                limit, edge_mode, self._window_triggers, n_trig, self._state, self._counts,
             )  # fmt: skip
             counted += events
-            if closing_here >= 0 and closing < 0:
+            if closing < 0:
                 closing = closing_here
-            if status == _dec.STOP_TRIGGERS_FULL:
-                triggers = _grown(triggers)
-            elif status == _dec.STOP_WINDOW_END:
-                complete = True
-            if self._pending:
+            if pending:
                 if pos >= words.size:
-                    self._pending.popleft()
+                    pending.popleft()
                     self._pending_pos = 0
                 else:
                     self._pending_pos = pos
-            if complete or (not self._pending and status != _dec.STOP_TRIGGERS_FULL):
-                break
-        triggers.resize(2 * n_trig, refcheck=False)
-        return triggers, counted, closing, complete
+            if status == _dec.STOP_WINDOW_END:
+                return n_trig, counted, closing, True
+            if status == _dec.STOP_TRIGGERS_FULL:
+                self._window_triggers = _grown(self._window_triggers)
+            elif not pending:
+                return n_trig, counted, closing, False
 
 
 _NO_WORDS: Final = np.empty(0, dtype=np.uint16)
@@ -735,6 +732,13 @@ class _Rows:
             return np.frombuffer(self._map, dtype=np.uint64, count=2 * rows)
         self._array.resize(2 * rows, refcheck=False)
         return self._array
+
+
+def _trigger_records(rows: npt.NDArray[np.uint64], n: int) -> npt.NDArray[np.void]:
+    """The first ``n`` trigger rows of a kernel's scratch output, as a new TRIGGER_DTYPE array."""
+    if n == 0:
+        return np.empty(0, TRIGGER_DTYPE)
+    return np.frombuffer(rows[: 2 * n].copy(), TRIGGER_DTYPE)
 
 
 def _grown(rows: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
