@@ -31,9 +31,14 @@ then grows the output and calls again from the returned position.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 import numpy.typing as npt
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 # Decoder state indices.
 S_STARTED = 0  # 1 once the first TIME_HIGH was seen
@@ -64,6 +69,37 @@ LOOP_THRESHOLD = 2048  # OpenEB's rule: a loop when previous high >= new high + 
 
 
 _U = np.uint64  # unsigned indices spare numba's negative-index wraparound code
+
+
+@intrinsic
+def _trailing_zeros(typing_context: Any, value: Any) -> Any:
+    """Trailing zero bits of a uint64 (LLVM ``cttz``; the argument must not be 0)."""
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.cttz(args[0], ir.Constant(ir.IntType(1), 1))
+
+    return types.uint64(types.uint64), codegen
+
+
+@intrinsic
+def _leading_zeros(typing_context: Any, value: Any) -> Any:
+    """Leading zero bits of a uint64 (LLVM ``ctlz``; the argument must not be 0)."""
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.ctlz(args[0], ir.Constant(ir.IntType(1), 1))
+
+    return types.uint64(types.uint64), codegen
+
+
+@intrinsic
+def _bits_set(typing_context: Any, value: Any) -> Any:
+    """Set bits of a uint64 (LLVM ``ctpop``)."""
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.ctpop(args[0])
+
+    return types.uint64(types.uint64), codegen
+
 _BITS_SET = np.array([bin(mask).count("1") for mask in range(1 << 12)], dtype=np.uint8)  # of a vector mask
 
 
@@ -552,7 +588,7 @@ def _count_run(
 
 
 @numba.njit(cache=True, nogil=True)
-def scan_triggers(
+def _scan_sequential(
     words: npt.NDArray[np.uint16],
     pos: int,
     end: int,
@@ -563,14 +599,12 @@ def scan_triggers(
     state: npt.NDArray[np.int64],
     counts: npt.NDArray[np.int64],
 ) -> tuple[int, int]:
-    """Track time and pixel state through ``words[pos:end]``; output only trigger rows.
-
-    CD events are counted (in bounds or not) but not output. Returns (position reached, trigger
-    rows); the position is short of ``end`` only when the trigger output is full.
+    """:func:`scan_triggers` word by word: for blocks whose rows leave the sensor or whose
+    trigger edges might not fit.
 
     The loop that follows the time looks at nothing else: it runs over ADDR_Y, ADDR_X,
-    TIME_LOW and re-sent TIME_HIGH words (nearly all of them) carrying only the time, and
-    leaves the counting of each such run to :func:`_count_run`.
+    TIME_LOW and re-sent TIME_HIGH words carrying only the time, and leaves the counting of
+    each such run to :func:`_count_run`.
     """
     pos = _skip_to_time_high(words, pos, end, state, counts)
     trig_capacity = trig_out.shape[0] // 2
@@ -628,6 +662,145 @@ def scan_triggers(
             n_trig += 1
         counts[ty] += 1
         i += 1
+    state[S_T] = t
+    state[S_TBASE] = tbase
+    state[S_HIGH] = high
+    state[S_Y] = y
+    state[S_BASE_X] = base_x
+    return i, n_trig
+
+
+SCAN_BLOCK_WORDS = 64  # words per block of the trigger scan: one bit each in a 64-bit mask
+
+
+@numba.njit(cache=True, nogil=True)
+def scan_triggers(
+    words: npt.NDArray[np.uint16],
+    pos: int,
+    end: int,
+    width: int,
+    height: int,
+    trig_out: npt.NDArray[np.uint64],
+    n_trig: int,
+    state: npt.NDArray[np.int64],
+    counts: npt.NDArray[np.int64],
+) -> tuple[int, int]:
+    """Track time and pixel state through ``words[pos:end]``; output only trigger rows.
+
+    CD events are counted (in bounds or not) but not output. Returns (position reached, trigger
+    rows); the position is short of ``end`` only when the trigger output is full.
+
+    Block by block (``SCAN_BLOCK_WORDS``): one loop with no state from word to word (LLVM
+    vectorizes it) sets a bit per word in masks by kind: ADDR_Y, ADDR_X (and those with x in
+    bounds), TIME_LOW, TIME_HIGH, the re-sent TIME_HIGH word, ADDR_Y with y outside. A block
+    ends after its first TIME_HIGH that changes the high part (the words after it are sorted
+    again with the new re-sent word). The word counts and the in-bounds CD count are then
+    population counts, and only the TIME_LOW words (for the time and its steps back) and the
+    rare other words (vectors, triggers, a new TIME_HIGH, ...) are visited one by one, through
+    their mask bits. A block with a row outside the sensor, or with more words that might be
+    trigger edges than the output has room for, goes through :func:`_scan_sequential`.
+    """
+    pos = _skip_to_time_high(words, pos, end, state, counts)
+    trig_capacity = trig_out.shape[0] // 2
+    t = int(state[S_T])
+    tbase = int(state[S_TBASE])
+    high = int(state[S_HIGH])
+    y = int(state[S_Y])
+    base_x = int(state[S_BASE_X])
+    i = pos
+    while i < end:
+        n = min(SCAN_BLOCK_WORDS, end - i)
+        resent_high = (TYPE_TIME_HIGH << 12) | high
+        m_y = m_x = m_x_in = m_low = m_high = m_resent = m_y_out = _U(0)
+        for k in range(n):
+            w = _word(words, i + k)
+            ty = w >> 12
+            bit = _U(1) << _U(k)
+            m_y |= bit & -_U(ty == 0x0)
+            m_x |= bit & -_U(ty == 0x2)
+            m_x_in |= bit & -_U(((w ^ 0x2000) & 0xF7FF) < width)
+            m_low |= bit & -_U(ty == 0x6)
+            m_high |= bit & -_U(ty == TYPE_TIME_HIGH)
+            m_resent |= bit & -_U(w == resent_high)
+            m_y_out |= bit & -_U((ty == 0x0) & ((w & 0x7FF) >= height))
+        block = _U(-1) if n == SCAN_BLOCK_WORDS else (_U(1) << _U(n)) - _U(1)
+        new_high = m_high & ~m_resent
+        if new_high:
+            n = int(_trailing_zeros(new_high)) + 1
+            block = _U(-1) if n == SCAN_BLOCK_WORDS else (_U(1) << _U(n)) - _U(1)
+        m_slow = block & ~(m_y | m_x | m_low | m_resent)
+        if (m_y_out & block) or y >= height or n_trig + int(_bits_set(m_slow)) > trig_capacity:
+            state[S_T] = t
+            state[S_TBASE] = tbase
+            state[S_HIGH] = high
+            state[S_Y] = y
+            state[S_BASE_X] = base_x
+            done, n_trig = _scan_sequential(
+                words, i, i + n, width, height, trig_out, n_trig, state, counts
+            )
+            t = int(state[S_T])
+            tbase = int(state[S_TBASE])
+            high = int(state[S_HIGH])
+            y = int(state[S_Y])
+            base_x = int(state[S_BASE_X])
+            if done < i + n:
+                return done, n_trig
+            i = done
+            continue
+        m_y &= block
+        m_x &= block
+        m_low &= block
+        y_words = int(_bits_set(m_y))
+        x_words = int(_bits_set(m_x))
+        low_words = int(_bits_set(m_low))
+        inside = int(_bits_set(m_x_in & m_x))
+        counts[0x0] += y_words
+        counts[0x2] += x_words
+        counts[0x6] += low_words
+        counts[TYPE_TIME_HIGH] += int(_bits_set(m_resent & block))
+        counts[C_CD] += inside
+        counts[C_OUT_OF_BOUNDS] += x_words - inside
+        if m_y:
+            y = _word(words, i + 63 - int(_leading_zeros(m_y))) & 0x7FF
+        # The TIME_LOW and other words in stream order.
+        visit = m_low | m_slow
+        back = 0
+        while visit:
+            k = int(_trailing_zeros(visit))
+            visit &= visit - _U(1)
+            w = _word(words, i + k)
+            if w >> 12 == 0x6:
+                new_t = tbase | (w & 0xFFF)
+                back += new_t < t
+                t = new_t
+                continue
+            ty = w >> 12
+            payload = w & 0xFFF
+            if ty == TYPE_TIME_HIGH:
+                new_tbase, new_t, loop = _time_high_value(payload, high, tbase, t)
+                counts[C_LOOPS] += loop
+                back += new_t < t
+                tbase = new_tbase
+                t = new_t
+                high = payload
+            elif ty == 0x4 or ty == 0x5:
+                bits = 12 if ty == 0x4 else 8
+                mask = payload if ty == 0x4 else payload & 0xFF
+                in_row = int(_BITS_SET[_U(mask & ((1 << min(bits, max(0, width - base_x))) - 1))])
+                counts[C_CD] += in_row
+                counts[C_OUT_OF_BOUNDS] += int(_BITS_SET[_U(mask)]) - in_row
+                base_x += bits
+            elif ty == 0x3:
+                base_x = payload & 0x7FF
+                state[S_POL] = payload >> 11
+            elif ty == 0xA:
+                counts[C_TRIGGERS] += 1
+                trig_out[_U(2 * n_trig)] = t
+                trig_out[_U(2 * n_trig + 1)] = (payload & 1) | (((payload >> 8) & 0xF) << 8)
+                n_trig += 1
+            counts[ty] += 1
+        counts[C_TIME_BACKWARDS] += back
+        i += n
     state[S_T] = t
     state[S_TBASE] = tbase
     state[S_HIGH] = high

@@ -160,3 +160,33 @@ def test_streaming_packetizer_equals_one_shot() -> None:
     streamed += packetizer.flush()
     assert b"".join(p.data for p in streamed) == data
     assert [p.data for p in streamed] == [p.data for p in split_packets(data, 500, seed=4)]
+
+
+def test_real_bag_trigger_scan_equals_feed(real_packets: list[bytes]) -> None:
+    fed = Evt3Decoder(640, 480)
+    fed_triggers = np.concatenate([fed.feed(packet)[1] for packet in real_packets])
+    scanned = Evt3Decoder(640, 480)
+    found = np.concatenate([scanned.scan_triggers(packet) for packet in real_packets])
+    assert np.array_equal(found, fed_triggers)
+    assert scanned.stats == fed.stats
+
+
+def test_vector_stream_trigger_scan_equals_feed() -> None:
+    rng = np.random.default_rng(3)
+    rows = []
+    for t in range(0, 40_000, 7):  # 32-pixel runs (vector groups) and single events
+        y = int(rng.integers(0, 720))
+        x0 = int(rng.integers(0, 1280))
+        rows += [(t, x, y, 1) for x in range(x0, min(x0 + int(rng.integers(1, 40)), 1280))]
+    cd = _events(rows)
+    triggers = np.zeros(40, TRIGGER_DTYPE)
+    triggers["t"] = np.arange(40) * 1000 + 3
+    triggers["value"] = np.arange(40) % 2
+    data = encode_evt3(cd, triggers, erc_counters=True)
+    fed = Evt3Decoder(1280, 720)
+    got_cd, got_triggers = fed.feed(data)
+    assert np.array_equal(got_cd, cd)
+    scanned = Evt3Decoder(1280, 720)
+    assert np.array_equal(scanned.scan_triggers(data), triggers)
+    assert scanned.stats == fed.stats
+    assert scanned.stats.words_by_type["VECT_12"] > 1000

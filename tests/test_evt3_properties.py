@@ -226,6 +226,43 @@ def test_trigger_scan_matches_feed(words: list[int], cuts: list[int]) -> None:
     assert scanned.stats == fed.stats
 
 
+# Streams whose rows stay on the sensor: the scan's block path (masks and bit counts), not its
+# word-by-word fallback for rows outside. Triggers are frequent, so that some blocks hold more
+# possible edges than the scan's output has room for.
+ON_SENSOR_WORDS = st.lists(
+    st.one_of(
+        _small_coordinate(0x0, 29),  # ADDR_Y inside 30 rows
+        _small_coordinate(0x2, 60),  # ADDR_X, inside 40 columns or not
+        _small_coordinate(0x2, 60),
+        _small_coordinate(0x3, 60),  # VECT_BASE_X
+        _payload(0x4),
+        _payload(0x5),
+        st.integers(0, 6).map(lambda low: 0x6000 | low),  # TIME_LOW: repeats and steps back
+        st.integers(0, 6).map(lambda low: 0x6000 | low),
+        _payload(0x6),
+        st.sampled_from([0x8000, 0x8001, 0x8FFF, 0x8800]),  # TIME_HIGH: re-sent, new, wraps
+        st.sampled_from([0x8000, 0x8000, 0x8000, 0x8001]),
+        st.sampled_from([0xA000, 0xA001, 0xA601]),  # EXT_TRIGGER
+        st.sampled_from([0x1000, 0x7123, 0xB001, 0xE014, 0xF555]),  # other and unknown codes
+    ),
+    min_size=64,
+    max_size=700,
+)
+
+
+@SETTINGS
+@given(words=ON_SENSOR_WORDS, cuts=st.lists(st.integers(0, 1400), max_size=6))
+def test_trigger_scan_matches_feed_when_rows_stay_on_the_sensor(words: list[int], cuts: list[int]) -> None:
+    data = np.array(words, dtype="<u2").tobytes()
+    fed = Evt3Decoder(40, 30)
+    _, triggers = fed.feed(data)
+    scanned = Evt3Decoder(40, 30)
+    bounds = sorted({min(c, len(data)) for c in cuts} | {0, len(data)})
+    found = [scanned.scan_triggers(data[a:b]) for a, b in itertools.pairwise(bounds)]
+    assert np.array_equal(np.concatenate([triggers[:0], *found]), triggers)
+    assert scanned.stats == fed.stats
+
+
 @st.composite
 def event_streams(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray]:
     """Events in stream order: row runs (vectors), single events, small steps back, wraps."""
