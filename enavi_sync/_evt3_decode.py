@@ -100,6 +100,7 @@ def _bits_set(typing_context: Any, value: Any) -> Any:
 
     return types.uint64(types.uint64), codegen
 
+
 _BITS_SET = np.array([bin(mask).count("1") for mask in range(1 << 12)], dtype=np.uint8)  # of a vector mask
 
 
@@ -599,8 +600,9 @@ def _scan_sequential(
     state: npt.NDArray[np.int64],
     counts: npt.NDArray[np.int64],
 ) -> tuple[int, int]:
-    """:func:`scan_triggers` word by word: for blocks whose rows leave the sensor or whose
-    trigger edges might not fit.
+    """:func:`scan_triggers` word by word, for blocks its masks do not cover.
+
+    Those are blocks whose rows leave the sensor or whose trigger edges might not fit.
 
     The loop that follows the time looks at nothing else: it runs over ADDR_Y, ADDR_X,
     TIME_LOW and re-sent TIME_HIGH words carrying only the time, and leaves the counting of
@@ -735,9 +737,7 @@ def scan_triggers(
             state[S_HIGH] = high
             state[S_Y] = y
             state[S_BASE_X] = base_x
-            done, n_trig = _scan_sequential(
-                words, i, i + n, width, height, trig_out, n_trig, state, counts
-            )
+            done, n_trig = _scan_sequential(words, i, i + n, width, height, trig_out, n_trig, state, counts)
             t = int(state[S_T])
             tbase = int(state[S_TBASE])
             high = int(state[S_HIGH])

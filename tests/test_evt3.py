@@ -186,6 +186,7 @@ def test_vector_stream_trigger_scan_equals_feed() -> None:
     fed = Evt3Decoder(1280, 720)
     got_cd, got_triggers = fed.feed(data)
     assert np.array_equal(got_cd, cd)
+    assert np.array_equal(got_triggers, triggers)
     scanned = Evt3Decoder(1280, 720)
     assert np.array_equal(scanned.scan_triggers(data), triggers)
     assert scanned.stats == fed.stats
