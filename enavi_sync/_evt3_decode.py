@@ -71,8 +71,7 @@ LOOP_THRESHOLD = 2048  # OpenEB's rule: a loop when previous high >= new high + 
 _U = np.uint64  # unsigned indices spare numba's negative-index wraparound code
 
 
-@intrinsic
-def _trailing_zeros(typing_context: Any, value: Any) -> Any:
+def _trailing_zeros_typer(typing_context: Any, value: Any) -> Any:
     """Trailing zero bits of a uint64 (LLVM ``cttz``; the argument must not be 0)."""
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
@@ -81,8 +80,10 @@ def _trailing_zeros(typing_context: Any, value: Any) -> Any:
     return types.uint64(types.uint64), codegen
 
 
-@intrinsic
-def _leading_zeros(typing_context: Any, value: Any) -> Any:
+_trailing_zeros: Any = intrinsic(_trailing_zeros_typer)
+
+
+def _leading_zeros_typer(typing_context: Any, value: Any) -> Any:
     """Leading zero bits of a uint64 (LLVM ``ctlz``; the argument must not be 0)."""
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
@@ -91,14 +92,19 @@ def _leading_zeros(typing_context: Any, value: Any) -> Any:
     return types.uint64(types.uint64), codegen
 
 
-@intrinsic
-def _bits_set(typing_context: Any, value: Any) -> Any:
+_leading_zeros: Any = intrinsic(_leading_zeros_typer)
+
+
+def _bits_set_typer(typing_context: Any, value: Any) -> Any:
     """Set bits of a uint64 (LLVM ``ctpop``)."""
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
         return builder.ctpop(args[0])
 
     return types.uint64(types.uint64), codegen
+
+
+_bits_set: Any = intrinsic(_bits_set_typer)
 
 
 _BITS_SET = np.array([bin(mask).count("1") for mask in range(1 << 12)], dtype=np.uint8)  # of a vector mask
