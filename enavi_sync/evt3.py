@@ -96,6 +96,7 @@ WORD_TYPE_NAMES: Final[Mapping[int, str]] = {
 }
 """EVT 3.0 word type codes (bits 15..12) and their names; other codes are unknown."""
 
+_WORD_DTYPE: Final = np.dtype("<u2")
 _UNKNOWN_TYPES: Final = tuple(code for code in range(16) if code not in WORD_TYPE_NAMES)
 _TRIGGER_START_ROWS: Final = 64
 
@@ -431,12 +432,21 @@ class Evt3Decoder:
 
     def _take_words(self, data: Any) -> npt.NDArray[np.uint16]:
         """Join ``data`` to a pending odd byte; return the whole words, keep a new odd byte."""
-        if type(data) is bytes and self._odd_byte < 0:
+        kind = type(data)
+        if self._odd_byte < 0 and (
+            kind is bytes
+            or kind is bytearray
+            or (kind is memoryview and data.format == "B" and data.ndim == 1 and data.c_contiguous)
+        ):
+            # The common case, a packet's bytes: viewed as words in one step.
             size = len(data)
             self._bytes_fed += size
             if size % 2:
                 self._odd_byte = data[-1]
-            return np.frombuffer(data, dtype="<u2", count=size // 2)
+            words = np.frombuffer(data, dtype=_WORD_DTYPE, count=size // 2)
+            if kind is not bytes and not words.flags.aligned:
+                words = words.copy()
+            return words
         raw = _as_bytes(data)
         self._bytes_fed += raw.size
         if raw.size == 0:
