@@ -435,6 +435,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{n_synthetic / min(encode_times) / 1e6:.1f} Mev/s; "
         f"packetizer (1 ms packets): {len(stream) / packetize_s / 1e6:.0f} MB/s.",
     ]
+    report += _scan_against_feed(rows)
     if cold is not None:
         report.append(
             f"Cold start (fresh process: import + first feed, scan and histogram): {cold[0]:.1f} s "
@@ -446,6 +447,29 @@ def main(argv: list[str] | None = None) -> int:
         with atomic_output(args.output, overwrite=args.overwrite) as temporary:
             temporary.write_text(text + "\n", encoding="utf-8")
     return 0
+
+
+def _scan_against_feed(rows: Sequence[_Row]) -> list[str]:
+    """One line per stream: the trigger scan's time over the same packets against ``feed``'s."""
+    lines = []
+    for stream in dict.fromkeys(row.stream for row in rows):
+        of_stream = {row.task.split(",")[0]: row for row in rows if row.stream == stream}
+        fed = next(
+            row
+            for row in rows
+            if row.stream == stream
+            and row.task.startswith("decode to arrays, ")
+            and row.task.endswith(" packets")
+        )
+        scan = of_stream.get("trigger scan (time and EXT_TRIGGER only)")
+        if scan is None or not fed.ours_times or not scan.ours_times:
+            continue
+        ratio = min(fed.ours_times) / min(scan.ours_times)
+        lines.append(
+            f"Trigger scan, {stream.split(' (')[0]}: {ratio:.1f}x cheaper than decoding the same "
+            f"packets to arrays (`feed`)."
+        )
+    return lines
 
 
 def _version(package: str) -> str:

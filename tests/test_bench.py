@@ -56,3 +56,6 @@ def test_codec_benchmark_prints_the_comparison_table() -> None:
         ours, theirs = (float(row.split("|")[k]) for k in (3, 4))
         assert ours > 0 and theirs > 0
     assert any(line.startswith("Encoder ") for line in lines)
+    scans = [line for line in lines if line.startswith("Trigger scan, ")]
+    assert [line.split(":")[0] for line in scans] == ["Trigger scan, real bag", "Trigger scan, synthetic"]
+    assert all(float(line.split(": ")[1].split("x")[0]) > 0 for line in scans)
