@@ -13,8 +13,10 @@ packet by packet (vs ``evt3.Decoder.feed``); the fused decode into a 2-channel h
 ``Evt3Decoder.decode_window`` vs ``evt3.decode_bytes`` + ``np.bincount`` into the same
 histogram), binned and at full resolution; windowed at the trigger's rising edges as the sync
 uses it; our trigger scan, encoder and packetizer alone. Each timing is the best of
-``--repeat`` rounds; the rounds interleave all candidates so that load from other processes
-hits them alike, and the noise column gives median/best - 1 of the slower side. The process
+``--repeat`` rounds of the process's CPU time (``--clock cpu``, the default: on a loaded machine
+the time spent waiting for the CPU is left out; ``--clock wall`` measures wall time); the
+rounds interleave all candidates so that load from other processes hits them alike, and the
+noise column gives median/best - 1 of the slower side. The process
 pins itself to one CPU (and sets ``NUMBA_NUM_THREADS`` / ``RAYON_NUM_THREADS`` to 1) before
 importing either decoder. Cold start: the first call in a fresh process, with an empty numba
 cache (compiling every kernel used) and with the cache that compile left.
@@ -158,7 +160,15 @@ class _Row:
     theirs_times: list[float] | None = None
 
 
-def _time_rounds(rows: Sequence[_Row], repeat: int) -> None:
+_CLOCKS: dict[str, Callable[[], float]] = {"cpu": time.process_time, "wall": time.perf_counter}
+_CLOCK_WORDS = {
+    "cpu": "CPU time of this process (`time.process_time`: time spent waiting for the CPU on a "
+    "loaded machine is left out)",
+    "wall": "wall-clock time (`time.perf_counter`)",
+}
+
+
+def _time_rounds(rows: Sequence[_Row], repeat: int, clock: Callable[[], float] = time.perf_counter) -> None:
     for row in rows:
         row.ours()  # warm: compile or load kernels, fault pages in
         if row.theirs is not None:
@@ -171,9 +181,9 @@ def _time_rounds(rows: Sequence[_Row], repeat: int) -> None:
                 function = getattr(row, side)
                 if function is None:
                     continue
-                start = time.perf_counter()
+                start = clock()
                 function()
-                getattr(row, f"{side}_times").append(time.perf_counter() - start)
+                getattr(row, f"{side}_times").append(clock() - start)
 
 
 def _rate(events: int, times: list[float] | None) -> float:
@@ -367,6 +377,27 @@ def _cold_start_s(packet: bytes, width: int, height: int) -> tuple[float, float]
     return times[0], times[1]
 
 
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="enavi-bench codec", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--events", type=int, default=20_000_000, help="synthetic stream size (default 20 M)")
+    parser.add_argument("--repeat", type=int, default=5, help="timed rounds; the best counts (default 5)")
+    parser.add_argument(
+        "--bag", type=Path, default=None, help="the real EVT3 bag (default: found in shared/data)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="synthetic stream seed")
+    parser.add_argument(
+        "--clock",
+        choices=sorted(_CLOCKS),
+        default="cpu",
+        help="what a timing measures: the process's CPU time (default: steady on a loaded machine) "
+        "or wall time",
+    )
+    parser.add_argument("--no-cold-start", action="store_true", help="skip the cold-start subprocesses")
+    parser.add_argument("--output", type=Path, default=None, help="also write the report to this file")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --output")
+    return parser
+
+
 @command("enavi-bench codec")
 def main(argv: list[str] | None = None) -> int:
     """Run the codec benchmark and print its Markdown report.
@@ -377,20 +408,11 @@ def main(argv: list[str] | None = None) -> int:
     Returns:
         0 on success.
     """
-    parser = argparse.ArgumentParser(prog="enavi-bench codec", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--events", type=int, default=20_000_000, help="synthetic stream size (default 20 M)")
-    parser.add_argument("--repeat", type=int, default=5, help="timed rounds; the best counts (default 5)")
-    parser.add_argument(
-        "--bag", type=Path, default=None, help="the real EVT3 bag (default: found in shared/data)"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="synthetic stream seed")
-    parser.add_argument("--no-cold-start", action="store_true", help="skip the cold-start subprocesses")
-    parser.add_argument("--output", type=Path, default=None, help="also write the report to this file")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --output")
-    args = parser.parse_args(argv)
+    args = _parser().parse_args(argv)
     if args.events < 1000 or args.repeat < 1:
         raise EnaviError(f"--events must be >= 1000 and --repeat >= 1 (got {args.events}, {args.repeat})")
     pinned = _pin_one_core()
+    load_at_start = os.getloadavg()[0]
     try:
         import evt3  # noqa: PLC0415  (after pinning: its thread pool must see one CPU)
     except ImportError:
@@ -404,14 +426,15 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     cd, triggers = synthetic_stream(args.events, seed=args.seed)
     made_s = time.perf_counter() - start
+    clock = _CLOCKS[args.clock]
     encode_times = []
     for _ in range(max(1, min(args.repeat, 3))):
-        start = time.perf_counter()
+        start = clock()
         stream = Evt3Encoder(erc_counters=True).encode(cd, triggers)
-        encode_times.append(time.perf_counter() - start)
-    start = time.perf_counter()
+        encode_times.append(clock() - start)
+    start = clock()
     synthetic_packets = [packet.data for packet in split_packets(stream, 1000)]
-    packetize_s = time.perf_counter() - start
+    packetize_s = clock() - start
     n_synthetic = int(cd.size)
     del cd
     print(
@@ -423,11 +446,13 @@ def main(argv: list[str] | None = None) -> int:
         "real bag", real_packets, (real_width, real_height), 2, evt3, full_resolution=False
     )
     rows += _rows_for_stream("synthetic", synthetic_packets, (1280, 720), 4, evt3, full_resolution=True)
-    _time_rounds(rows, args.repeat)
+    _time_rounds(rows, args.repeat, clock)
     cold = None if args.no_cold_start else _cold_start_s(real_packets[0], real_width, real_height)
     versions = f"numpy {np.__version__}, numba {_version('numba')}, evt3 {_version('evt3')}"
     report = [
-        f"Machine: {cpu_model()}, one core ({pinned}); Python {platform.python_version()}, {versions}.",
+        f"Machine: {cpu_model()}, one core ({pinned}); Python {platform.python_version()}, {versions}; "
+        f"load average {load_at_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.",
+        f"Timings: {_CLOCK_WORDS[args.clock]}, best of {args.repeat} rounds.",
         "",
         _table(rows),
         "",
