@@ -562,21 +562,23 @@ class Evt3Decoder:
             The trigger edges (``TRIGGER_DTYPE``) in this piece, in stream order.
         """
         words = self._take_words(data)
-        pieces = self._drain(words) if self._pending else ((words, 0),)
-        parts = []
-        triggers = self._trigger_rows  # scratch; the rows found are copied out
-        for piece, start in pieces:
-            pos, end = start, piece.size
-            n_trig = 0
-            while True:
-                pos, n_trig = _dec.scan_triggers(
-                    piece, pos, end, self.width, self.height, triggers, n_trig, self._state, self._counts
-                )
-                if pos >= end:
-                    break
-                triggers = self._trigger_rows = _grown(triggers)
-            parts.append(_trigger_records(triggers, n_trig))
+        if not self._pending:
+            return self._scan_piece(words, 0)
+        parts = [self._scan_piece(piece, start) for piece, start in self._drain(words)]
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def _scan_piece(self, words: npt.NDArray[np.uint16], pos: int) -> npt.NDArray[np.void]:
+        triggers = self._trigger_rows  # scratch; the rows found are copied out
+        end = words.size
+        pos, n_trig = _dec.scan_triggers(
+            words, pos, end, self.width, self.height, triggers, 0, self._state, self._counts
+        )
+        while pos < end:
+            triggers = self._trigger_rows = _grown(triggers)
+            pos, n_trig = _dec.scan_triggers(
+                words, pos, end, self.width, self.height, triggers, n_trig, self._state, self._counts
+            )
+        return _trigger_records(triggers, n_trig)
 
     def decode_window(
         self,
