@@ -461,6 +461,7 @@ def main(argv: list[str] | None = None) -> int:
         f"packetizer (1 ms packets): {len(stream) / packetize_s / 1e6:.0f} MB/s.",
     ]
     report += _scan_against_feed(rows)
+    report.append(_per_window(rows[0].stream, rows, (real_height // 2, real_width // 2), args.repeat, clock))
     if cold is not None:
         report.append(
             f"Cold start (fresh process: import + first feed, scan and histogram): {cold[0]:.1f} s "
@@ -491,10 +492,33 @@ def _scan_against_feed(rows: Sequence[_Row]) -> list[str]:
             continue
         ratio = min(fed.ours_times) / min(scan.ours_times)
         lines.append(
-            f"Trigger scan, {stream.split(' (')[0]}: {ratio:.1f}x cheaper than decoding the same "
+            f"Trigger scan, {stream.partition(' (')[0]}: {ratio:.1f}x cheaper than decoding the same "
             f"packets to arrays (`feed`)."
         )
     return lines
+
+
+def _per_window(
+    stream: str, rows: Sequence[_Row], binned_size: tuple[int, int], repeat: int, clock: Callable[[], float]
+) -> str:
+    """The windowed row of ``stream`` per window, and the share of zeroing its histogram."""
+    row = next(row for row in rows if row.stream == stream and "one window per" in row.task)
+    windows = row.ours()  # the windowed run returns how many windows it made
+    assert isinstance(windows, int)
+    histogram = np.zeros((*binned_size, 2), dtype=np.uint16)
+    fill_times = []
+    for _ in range(repeat):
+        start = clock()
+        for _ in range(windows):
+            histogram.fill(0)
+        fill_times.append(clock() - start)
+    assert row.ours_times
+    return (
+        f"Windows at each rising edge, {stream.partition(' (')[0]}: {windows} windows, "
+        f"{min(row.ours_times) / windows * 1e6:.1f} µs each, of which "
+        f"{min(fill_times) / windows * 1e6:.1f} µs is zeroing the {binned_size[1]}x{binned_size[0]} "
+        "histogram before each window."
+    )
 
 
 def _version(package: str) -> str:

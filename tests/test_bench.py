@@ -59,3 +59,4 @@ def test_codec_benchmark_prints_the_comparison_table() -> None:
     scans = [line for line in lines if line.startswith("Trigger scan, ")]
     assert [line.split(":")[0] for line in scans] == ["Trigger scan, real bag", "Trigger scan, synthetic"]
     assert all(float(line.split(": ")[1].split("x")[0]) > 0 for line in scans)
+    assert any(line.startswith("Windows at each rising edge, real bag: 2080 windows") for line in lines)
