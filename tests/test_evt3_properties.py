@@ -525,6 +525,19 @@ def test_a_megabyte_of_noise_is_counted_not_trusted() -> None:
     assert np.all(cd["y"] < 720)
 
 
+@pytest.mark.parametrize("size", [(1280, 720), (2048, 2048)])
+def test_a_megabyte_of_noise_scans_as_it_decodes(size: tuple[int, int]) -> None:
+    """Rows off the sensor (1280 x 720) or never (2048 x 2048, the recorder's scanner)."""
+    data = np.random.default_rng(8).integers(0, 256, 1 << 20, dtype=np.uint8).tobytes()
+    fed = Evt3Decoder(*size)
+    _, triggers = fed.feed(data)
+    scanned = Evt3Decoder(*size)
+    found = [scanned.scan_triggers(data[start : start + 4099]) for start in range(0, len(data), 4099)]
+    assert np.array_equal(np.concatenate(found), triggers)
+    assert triggers.size > 1000
+    assert scanned.stats == fed.stats
+
+
 def test_empty_and_odd_inputs() -> None:
     decoder = Evt3Decoder(64, 64)
     cd, triggers = decoder.feed(b"")
