@@ -124,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads < 1:
         msg = f"--threads must be at least 1, got {args.threads}"
         raise SimError(msg)
+    if args.seed < 0:
+        msg = f"--seed must not be negative, got {args.seed}"
+        raise SimError(msg)
     config = _config(args)
     specs = preset(
         args.preset,
@@ -145,7 +148,11 @@ def main(argv: list[str] | None = None) -> int:
         msg = f"{out} exists and is not empty (use --overwrite to replace its episodes)"
         raise SimError(msg)
     set_threads(args.threads)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        msg = f"cannot create {out}: {error.strerror or error}"
+        raise SimError(msg) from None
     total_s = sum(spec.duration_s for spec in specs)
     results: list[EpisodeResult] = []
     started = time.perf_counter()
@@ -160,14 +167,18 @@ def main(argv: list[str] | None = None) -> int:
                 progress.n = round(base + t_s, 2)
                 progress.refresh()
 
-            result = write_episode(
-                config,
-                spec,
-                out / spec.name,
-                storage=args.storage,
-                overwrite=args.overwrite,
-                on_period=advance,
-            )
+            try:
+                result = write_episode(
+                    config,
+                    spec,
+                    out / spec.name,
+                    storage=args.storage,
+                    overwrite=args.overwrite,
+                    on_period=advance,
+                )
+            except OSError as error:  # disk full, folder removed under us: nothing half-written stays
+                msg = f"writing {out / spec.name}: {error.strerror or error}"
+                raise SimError(msg) from None
             done_s += spec.duration_s
             results.append(result)
     finally:

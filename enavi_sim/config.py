@@ -505,6 +505,9 @@ def preset(
     if name not in _RECIPES:
         msg = f"unknown preset {name!r} (presets: {', '.join(PRESETS)})"
         raise SimError(msg)
+    if seed < 0:
+        msg = f"seed must not be negative, got {seed}"
+        raise SimError(msg)
     recipe = _RECIPES[name]
     chosen_maps = tuple(maps) if maps else recipe.maps
     chosen_paths = tuple(paths) if paths else recipe.paths

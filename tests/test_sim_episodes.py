@@ -414,3 +414,70 @@ def test_an_existing_output_is_refused_without_overwrite(
     assert main(["--preset", "smoke", "--out", str(out)]) == 1
     assert "exists and is not empty (use --overwrite" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_explicit_command_line_choices_shape_every_episode_and_overwrite_reproduces_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    argv = [
+        "--preset", "demo", "--out", str(out), "--seed", "7", "--storage", "sqlite3",
+        "--map", "lab_b", "hallway_c", "--path", "P3", "--subject", "S2", "--light", "low",
+        "--duration-s", "0.5", "--episodes", "2", "--calibration", "1",
+        "--event-size", "160x90", "--rgb-size", "128x96",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    expected = {
+        "lab_b-P3-S2-low-000": ("lab_b", "P3", "S2", "low"),
+        "hallway_c-P3-S2-low-001": ("hallway_c", "P3", "S2", "low"),
+        "lab_b-calibration-normal-002": ("lab_b", "", "", "normal"),
+    }
+    assert sorted(p.name for p in out.iterdir()) == sorted([*expected, RUN_FILE])
+    for index, (name, choice) in enumerate(expected.items()):
+        meta = yaml.safe_load((out / name / METADATA_FILE).read_text())
+        assert (meta["map"], meta["path"], meta["subject"], meta["lighting"]) == choice, name
+        assert meta["event_sensor"] == {"width": 160, "height": 90}
+        assert meta["rgb_sensor"] == {"width": 128, "height": 96, "encoding": "rgb8"}
+        assert meta["duration_s"] == pytest.approx(0.5)
+        assert meta["parameters"]["storage"] == "sqlite3"
+        assert meta["parameters"]["episode"]["seed"] == 7 * 100_003 + index
+        assert (out / name / f"{name}_0.db3").is_file() and not list((out / name).glob("*.mcap"))
+    data = read_episode(out / "hallway_c-P3-S2-low-001")
+    assert data.images is not None and data.images.shape[1:] == (96, 128, 3)
+    assert 14 <= len(data.image_stamps_ns) <= 16, "0.5 s at 30 Hz"
+    assert len(data.cd) > 0 and data.cd["x"].max() < 160 and data.cd["y"].max() < 90
+    before = {name: _sha(out / name) for name in expected}
+    capsys.readouterr()
+    assert main(argv) == 1
+    assert "exists and is not empty (use --overwrite" in capsys.readouterr().err
+    assert main([*argv, "--overwrite"]) == 0
+    assert {name: _sha(out / name) for name in expected} == before, "same seed, same bytes (sqlite3 too)"
+
+
+@pytest.mark.parametrize(
+    ("argv", "reason"),
+    [
+        (["--seed", "-1"], "--seed must not be negative, got -1"),
+        (["--duration-s", "0"], "duration_s must be in [0.2, 3600.0], got 0.0"),
+        (["--episodes", "0", "--calibration", "0"], "nothing to simulate"),
+        (["--subject", "S9"], "unknown subject 'S9'"),
+        (["--rgb-size", "32x24"], "RGB camera 32x24 is impossible"),
+        (["--drop-packets", "0.9"], "dropped_packet_fraction must be in"),
+    ],
+)
+def test_more_bad_choices_are_refused_before_any_work(
+    argv: list[str], reason: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    assert main(["--preset", "smoke", "--out", str(out), *argv]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("enavi-sim: ") and reason in error and "\n" not in error, error
+    assert not out.exists()
+
+
+def test_an_output_that_cannot_be_created_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    assert main(["--preset", "smoke", "--out", str(blocker / "run")]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error == f"enavi-sim: cannot create {blocker / 'run'}: Not a directory", error
