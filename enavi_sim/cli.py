@@ -114,10 +114,8 @@ def _faults(args: argparse.Namespace) -> FaultSpec | None:
     )
 
 
-@command("enavi-sim")
-def main(argv: list[str] | None = None) -> int:
-    """Run ``enavi-sim`` (see the module docstring); returns the exit status."""
-    args = _parser().parse_args(argv)
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Refuse storage, thread and seed values that no preset could fix, before any work."""
     if args.storage not in STORAGES:
         msg = f"unknown storage {args.storage!r} (storages: {', '.join(STORAGES)})"
         raise SimError(msg)
@@ -127,6 +125,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed < 0:
         msg = f"--seed must not be negative, got {args.seed}"
         raise SimError(msg)
+
+
+def _check_output(out: Path, *, overwrite: bool) -> None:
+    """Refuse an output that is a file, or a non-empty folder without ``--overwrite``."""
+    if out.exists() and not out.is_dir():
+        msg = f"{out} exists and is not a folder"
+        raise SimError(msg)
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        msg = f"{out} exists and is not empty (use --overwrite to replace its episodes)"
+        raise SimError(msg)
+
+
+@command("enavi-sim")
+def main(argv: list[str] | None = None) -> int:
+    """Run ``enavi-sim`` (see the module docstring); returns the exit status."""
+    args = _parser().parse_args(argv)
+    _check_arguments(args)
     config = _config(args)
     specs = preset(
         args.preset,
@@ -141,12 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         faults=_faults(args),
     )
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        msg = f"{out} exists and is not a folder"
-        raise SimError(msg)
-    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
-        msg = f"{out} exists and is not empty (use --overwrite to replace its episodes)"
-        raise SimError(msg)
+    _check_output(out, overwrite=args.overwrite)
     set_threads(args.threads)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -475,7 +475,9 @@ def test_more_bad_choices_are_refused_before_any_work(
     assert not out.exists()
 
 
-def test_an_output_that_cannot_be_created_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_output_that_cannot_be_created_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")
     assert main(["--preset", "smoke", "--out", str(blocker / "run")]) == 1
