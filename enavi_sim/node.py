@@ -14,44 +14,66 @@ Every message is published when ``/clock`` passes its record time (its header st
 transport delay a recorder would see), in time order, so a subscriber sees the same stream as a
 bag of the same episode. Following metrics (``enavi_msgs/FollowingMetrics``: time with the person
 in view, distance kept, losses, collisions) go out on ``~/metrics`` once per simulated second and
-once more, with ``finished: true``, at the end; the node then logs them and stops.
+once more, with ``finished: true``, at the end; the node then logs them, writes them to
+``metrics_file`` (YAML) when one is named, and stops (the ``enavi-sim-node`` command exits with
+status 0 half a wall second later). Stopped early (Ctrl-C, SIGTERM, ``destroy_node``), it
+publishes, logs and writes the metrics so far with ``finished: false``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import heapq
-import sys
+import math
 import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
-import rclpy
+import yaml
 from enavi_msgs.msg import FollowingMetrics
 from event_camera_msgs.msg import EventPacket
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import ok, try_shutdown
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from enavi_sim import messages
-from enavi_sim.config import LIGHTINGS, EpisodeSpec, SimError, WorldConfig, episode_name
+from enavi_sim.config import (
+    LIGHTINGS,
+    MAX_EVENT_SIZE,
+    MAX_RGB_SIZE,
+    MIN_EVENT_SIZE,
+    MIN_RGB_SIZE,
+    EpisodeSpec,
+    SimError,
+    WorldConfig,
+    episode_name,
+)
 from enavi_sim.maps import MAP_NAMES, PATH_NAMES
 from enavi_sim.person import SUBJECTS
 from enavi_sim.runtime import set_threads
 from enavi_sim.stream import EventStream
 from enavi_sim.world import LOSS_AFTER_S, PeriodOutput, World
+from enavi_sync.cli import atomic_output, command
+from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
 
-__all__ = ["SimNode", "SimNodeConfig", "main"]
+__all__ = ["METRICS_FILE_FORMAT", "SimNode", "SimNodeConfig", "main"]
+
+METRICS_FILE_FORMAT = "enavi-sim-metrics"
+"""``format`` of the YAML file that the ``metrics_file`` parameter names."""
+_LINGER_S = 0.5
+"""Wall time a finished run stays up (``exit_when_finished``) so that its final metrics are delivered."""
 
 
 @dataclasses.dataclass(frozen=True)
 class SimNodeConfig:
-    """The node's parameters (see ``params/enavi_sim_node.yaml``).
+    """The node's parameters (see ``params/enavi_sim_node.yaml``); each field is one ROS parameter.
 
     Attributes:
         map: map name.
@@ -68,50 +90,52 @@ class SimNodeConfig:
         wait_for_command_s: lock-step: after each frame wait this long (wall) for a command.
         command_topic: where the velocity commands come from.
         metrics_period_s: simulated time between metrics messages.
+        metrics_file: where the final metrics are written as YAML at exit (empty: nowhere).
         threads: compute threads.
     """
 
-    map: str = "office_a"
-    path: str = "P1"
-    subject: str = "S1"
-    lighting: str = "normal"
-    duration_s: float = 30.0
-    seed: int = 0
-    event_width: int = 640
-    event_height: int = 360
-    rgb_width: int = 400
-    rgb_height: int = 320
-    real_time_factor: float = 0.0
-    wait_for_command_s: float = 0.0
-    command_topic: str = "/commands/velocity"
-    metrics_period_s: float = 1.0
-    threads: int = 1
+    map: str = parameter("office_a", "map", choices=MAP_NAMES)
+    path: str = parameter("P1", "the person's path (P1 simple, P2/P3 more turns)", choices=PATH_NAMES)
+    subject: str = parameter("S1", "the subject", choices=tuple(SUBJECTS))
+    lighting: str = parameter("normal", "lighting", choices=LIGHTINGS)
+    duration_s: float = parameter(30.0, "simulated seconds to run, s", minimum=0.2, maximum=3600.0)
+    seed: int = parameter(0, "episode seed", minimum=0, maximum=2**31 - 1)
+    event_width: int = parameter(
+        640, "event sensor width, pixels", minimum=MIN_EVENT_SIZE[0], maximum=MAX_EVENT_SIZE[0]
+    )
+    event_height: int = parameter(
+        360, "event sensor height, pixels", minimum=MIN_EVENT_SIZE[1], maximum=MAX_EVENT_SIZE[1]
+    )
+    rgb_width: int = parameter(400, "RGB width, pixels", minimum=MIN_RGB_SIZE[0], maximum=MAX_RGB_SIZE[0])
+    rgb_height: int = parameter(320, "RGB height, pixels", minimum=MIN_RGB_SIZE[1], maximum=MAX_RGB_SIZE[1])
+    real_time_factor: float = parameter(
+        0.0, "0: as fast as possible; else simulated s per wall s", minimum=0.0, maximum=100.0
+    )
+    wait_for_command_s: float = parameter(
+        0.0,
+        "lock-step: wall seconds to wait for a command after each frame (0: off)",
+        minimum=0.0,
+        maximum=10.0,
+    )
+    command_topic: str = parameter(
+        "/commands/velocity", "velocity commands (geometry_msgs/Twist) driving the base"
+    )
+    metrics_period_s: float = parameter(
+        1.0, "simulated seconds between FollowingMetrics messages", minimum=0.05, maximum=3600.0
+    )
+    metrics_file: str = parameter(
+        "", "write the final following metrics here as YAML at exit (empty: nowhere)"
+    )
+    threads: int = parameter(1, "compute threads (1 is best on a shared machine)", minimum=1, maximum=64)
 
     def __post_init__(self) -> None:
         """Fail fast naming the parameter and its value."""
-        for name, value, known in (
-            ("map", self.map, MAP_NAMES),
-            ("path", self.path, PATH_NAMES),
-            ("subject", self.subject, tuple(SUBJECTS)),
-            ("lighting", self.lighting, LIGHTINGS),
-        ):
-            if value not in known:
-                msg = f"parameter {name}={value!r} is not one of {', '.join(known)}"
-                raise SimError(msg)
-        if self.real_time_factor < 0:
-            msg = f"parameter real_time_factor={self.real_time_factor} must be >= 0 (0: as fast as possible)"
-            raise SimError(msg)
-        if self.wait_for_command_s < 0:
-            msg = f"parameter wait_for_command_s={self.wait_for_command_s} must be >= 0"
-            raise SimError(msg)
-        if self.metrics_period_s <= 0:
-            msg = f"parameter metrics_period_s={self.metrics_period_s} must be positive"
-            raise SimError(msg)
+        check_parameters(self, SimError)
         if not self.command_topic:
-            msg = "parameter command_topic must not be empty"
+            msg = "parameter command_topic = '': must not be empty"
             raise SimError(msg)
-        if self.threads < 1:
-            msg = f"parameter threads={self.threads} must be >= 1"
+        if self.metrics_file and not Path(self.metrics_file).parent.is_dir():
+            msg = f"parameter metrics_file = {self.metrics_file!r}: its folder does not exist"
             raise SimError(msg)
 
     def world(self) -> WorldConfig:
@@ -137,34 +161,6 @@ class SimNodeConfig:
         )
 
 
-_DESCRIPTIONS: dict[str, tuple[str, Any]] = {
-    "map": (f"map: {', '.join(MAP_NAMES)}", None),
-    "path": (f"the person's path: {', '.join(PATH_NAMES)}", None),
-    "subject": (f"subject: {', '.join(SUBJECTS)}", None),
-    "lighting": (f"lighting: {', '.join(LIGHTINGS)}", None),
-    "duration_s": ("simulated seconds to run", FloatingPointRange(from_value=0.2, to_value=3600.0)),
-    "seed": ("episode seed", IntegerRange(from_value=0, to_value=2**31 - 1)),
-    "event_width": ("event sensor width, pixels", IntegerRange(from_value=64, to_value=1280)),
-    "event_height": ("event sensor height, pixels", IntegerRange(from_value=36, to_value=720)),
-    "rgb_width": ("RGB width, pixels", IntegerRange(from_value=64, to_value=1280)),
-    "rgb_height": ("RGB height, pixels", IntegerRange(from_value=48, to_value=1024)),
-    "real_time_factor": (
-        "0: as fast as possible; else simulated s per wall s",
-        FloatingPointRange(from_value=0.0, to_value=100.0),
-    ),
-    "wait_for_command_s": (
-        "lock-step: wall seconds to wait for a command after each frame (0: off)",
-        FloatingPointRange(from_value=0.0, to_value=10.0),
-    ),
-    "command_topic": ("velocity commands (geometry_msgs/Twist) driving the base", None),
-    "metrics_period_s": (
-        "simulated seconds between FollowingMetrics messages",
-        FloatingPointRange(from_value=0.05, to_value=3600.0),
-    ),
-    "threads": ("compute threads (1 is best on a shared machine)", IntegerRange(from_value=1, to_value=64)),
-}
-
-
 def _sensor_qos(depth: int) -> QoSProfile:
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
@@ -187,13 +183,34 @@ class SimNode(Node):
     """The closed-loop world as a ROS node (see the module docstring).
 
     Args:
-        node_name: the node's name.
-        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``cli_args``, ``parameter_overrides``).
+        node_name: the node's name (its metrics topic follows it: ``/<name>/metrics``).
+        parameter_overrides: parameter values by name, e.g. ``{"lighting": "low"}`` (a list of
+            ``rclpy.parameter.Parameter`` is accepted too).
+        exit_when_finished: shut the node's context down :data:`_LINGER_S` (wall) after the
+            episode's final metrics went out, which ends :func:`enavi_sync.node_support.run_node`
+            (the console script); in-process users leave it false and watch :attr:`finished`.
+        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``cli_args``, ``namespace``).
+
+    Raises:
+        SimError: a parameter is refused (one line naming it and its value).
     """
 
-    def __init__(self, node_name: str = "enavi_sim", **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        self.config = self._read_parameters()
+    def __init__(
+        self,
+        node_name: str = "enavi_sim",
+        *,
+        parameter_overrides: Mapping[str, Any] | Sequence[Parameter] | None = None,
+        exit_when_finished: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(parameter_overrides, Mapping):
+            overrides = [Parameter(name, value=value) for name, value in parameter_overrides.items()]
+        else:
+            overrides = list(parameter_overrides or [])
+        super().__init__(node_name, parameter_overrides=overrides, **kwargs)
+        self.config = declare_config(self, SimNodeConfig, SimError)
+        self._exit_when_finished = exit_when_finished
+        self._finished_wall_s: float | None = None
         set_threads(self.config.threads)
         self.world = World(self.config.world(), self.config.episode(), external_driver=True)
         self._stream = EventStream(self.world.clocks, self.world.rng_transport)
@@ -218,8 +235,14 @@ class SimNode(Node):
         self._next_metrics_s = self.config.metrics_period_s
         self._wall_start = time.monotonic()
         self.finished = False
+        """True once the episode's time has been simulated and the final metrics went out."""
         self.final_metrics: dict[str, float | int] | None = None
-        self._step_timer = self.create_timer(0.001, self._tick)
+        """The final :meth:`enavi_sim.world.FollowingMetrics.summary` (None until finished)."""
+        # the world's own stepping runs on the wall clock: it is what moves /clock, so a node
+        # started with use_sim_time (as every node of a closed-loop launch may be) must not wait for it
+        self._step_timer = self.create_timer(
+            0.001, self._tick, clock=RosClock(clock_type=ClockType.STEADY_TIME)
+        )
         config = self.config
         self.get_logger().info(
             f"enavi-sim-node: {config.map} {config.path} {config.subject} {config.lighting} light, "
@@ -230,27 +253,19 @@ class SimNode(Node):
             f"commands from {config.command_topic}"
         )
 
-    def _read_parameters(self) -> SimNodeConfig:
-        defaults = SimNodeConfig()
-        values: dict[str, Any] = {}
-        for field in dataclasses.fields(SimNodeConfig):
-            description, value_range = _DESCRIPTIONS[field.name]
-            descriptor = ParameterDescriptor(description=description, read_only=True)
-            if isinstance(value_range, FloatingPointRange):
-                descriptor.floating_point_range = [value_range]
-            elif isinstance(value_range, IntegerRange):
-                descriptor.integer_range = [value_range]
-            values[field.name] = self.declare_parameter(
-                field.name, getattr(defaults, field.name), descriptor
-            ).value
-        return SimNodeConfig(**values)
-
     def _on_command(self, message: Twist) -> None:
         self.world.command(float(message.linear.x), float(message.angular.z))
         self._commands_seen += 1
 
     def _tick(self) -> None:
         if self.finished:
+            if (
+                self._exit_when_finished
+                and self._finished_wall_s is not None
+                and time.monotonic() - self._finished_wall_s >= _LINGER_S
+            ):
+                self._finished_wall_s = None
+                self.context.try_shutdown()
             return
         config = self.config
         if config.wait_for_command_s > 0 and self._commands_seen == self._commands_at_frame:
@@ -277,15 +292,45 @@ class SimNode(Node):
             self._publish_until(None)
             self._publish_metrics(finished=True)
             self.finished = True
-            summary = self.world.metrics.summary()
-            self.final_metrics = summary
-            self.get_logger().info(
-                "following metrics: "
-                + ", ".join(
-                    f"{key} {value:.3f}" if isinstance(value, float) else f"{key} {value}"
-                    for key, value in summary.items()
-                )
+            self._finished_wall_s = time.monotonic()
+            self.final_metrics = self.world.metrics.summary()
+            self._report(finished=True)
+
+    def _report(self, *, finished: bool) -> None:
+        """Log the metrics and write ``metrics_file`` (at the end, or when stopped early)."""
+        summary = self.world.metrics.summary()
+        self.get_logger().info(
+            ("following metrics: " if finished else "following metrics (stopped early): ")
+            + ", ".join(
+                f"{key} {value:.3f}" if isinstance(value, float) else f"{key} {value}"
+                for key, value in summary.items()
             )
+        )
+        if not self.config.metrics_file:
+            return
+        record = {
+            "format": METRICS_FILE_FORMAT,
+            "format_version": 1,
+            "episode": self.world.episode.name,
+            "map": self.config.map,
+            "path": self.config.path,
+            "subject": self.config.subject,
+            "lighting": self.config.lighting,
+            "seed": self.config.seed,
+            "duration_s": self.config.duration_s,
+            "finished": finished,
+            "loss_after_s": LOSS_AFTER_S,
+            **{key: (None if isinstance(v, float) and math.isnan(v) else v) for key, v in summary.items()},
+        }
+        with atomic_output(Path(self.config.metrics_file), overwrite=True) as temporary:
+            temporary.write_text(yaml.safe_dump(record, sort_keys=False), encoding="utf-8")
+
+    def destroy_node(self) -> None:
+        """Stopped before the episode's end: publish and report the metrics so far, then destroy."""
+        if not self.finished and self.context.ok():
+            self._publish_metrics(finished=False)
+            self._report(finished=False)
+        super().destroy_node()
 
     def _add(self, publish_ns: int, key: str, data: bytes) -> None:
         heapq.heappush(self._outbox, (publish_ns, self._order, key, data))
@@ -336,24 +381,29 @@ class SimNode(Node):
         self._metrics_publisher.publish(data)
 
 
-def main(args: list[str] | None = None) -> None:
-    """Run the node until its episode ends (or Ctrl-C)."""
-    rclpy.init(args=args)
-    node: SimNode | None = None
-    try:
-        node = SimNode()
-        while ok() and not node.finished:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except SimError as error:
-        sys.stderr.write(f"enavi-sim-node: {error}\n")
-        raise SystemExit(1) from error
-    finally:
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()
+@command("enavi-sim-node")
+def main(argv: list[str] | None = None) -> int:
+    """Run one closed-loop episode: ``enavi-sim-node --ros-args --params-file params/enavi_sim_node.yaml``.
+
+    The node exits by itself (status 0) after the episode's final metrics; Ctrl-C or SIGTERM stop
+    it early, still publishing and reporting the metrics so far.
+
+    Args:
+        argv: command-line arguments, ROS arguments included (None: ``sys.argv``).
+
+    Returns:
+        The exit status.
+    """
+    return run_node(
+        lambda: SimNode(exit_when_finished=True),
+        argv,
+        prog="enavi-sim-node",
+        usage=parameter_help(SimNodeConfig),
+        error=SimError,
+    )
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    sys.exit(main())

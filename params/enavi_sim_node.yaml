@@ -1,5 +1,10 @@
 # enavi-sim-node: the synthetic world in closed loop (see enavi_sim/node.py).
-# Run: enavi-sim-node --ros-args --params-file params/enavi_sim_node.yaml
+# Run: enavi-sim-node --ros-args --params-file params/enavi_sim_node.yaml  (enavi-sim-node --help lists all)
+# Publishes /event_camera/events, /image_raw, /camera_info, /odom (the robot's types and QoS), /clock
+# (sim time: run the nodes under test with use_sim_time:=true) and ~/metrics (/enavi_sim/metrics,
+# enavi_msgs/FollowingMetrics, reliable + transient_local, every metrics_period_s and at the end);
+# drives the base with geometry_msgs/Twist on command_topic (silence: the base stops after 0.6 s).
+# Exits 0 half a wall second after the final metrics; Ctrl-C/SIGTERM stop it early with the metrics so far.
 /**:
   ros__parameters:
     map: office_a                     # office_a (training), lab_b, hallway_c (held out)
@@ -16,4 +21,5 @@
     wait_for_command_s: 0.0           # > 0: lock-step with the driver, wait up to this long per frame
     command_topic: /commands/velocity
     metrics_period_s: 1.0             # simulated seconds between ~/metrics messages
+    metrics_file: ""                  # final metrics as YAML at exit ("": none), e.g. /tmp/run/metrics.yaml
     threads: 1                        # compute threads; 1 is best on a shared machine

@@ -116,6 +116,25 @@ def test_base_stops_when_the_driver_falls_silent(
     assert max(abs(m.twist.twist.linear.x) for m in got["odom"]) < 0.01
 
 
+def test_the_world_still_runs_when_the_sim_node_itself_is_given_use_sim_time(
+    ros_context: Any, ros_executor: Any, make_node: Any, spin: Any
+) -> None:
+    """A closed-loop launch may set use_sim_time for every node: the clock's source must not wait for it."""
+    from enavi_sim.node import SimNode
+
+    sim = SimNode(context=ros_context, parameter_overrides=_overrides(duration_s=0.5, use_sim_time=True))
+    ros_executor.add_node(sim)
+    try:
+        _, got = _listen(make_node)
+        _run(sim, spin, got, timeout_s=30.0)
+    finally:
+        ros_executor.remove_node(sim)
+        sim.destroy_node()
+    clock_s = [m.clock.sec + 1e-9 * m.clock.nanosec for m in got["clock"]]
+    assert clock_s[-1] - clock_s[0] == pytest.approx(0.5, abs=0.05)
+    assert got["metrics"][-1].finished
+
+
 def test_params_file_keys_are_all_declared_by_the_node(ros_context: Any) -> None:
     from enavi_sim.node import SimNode
 
@@ -137,8 +156,23 @@ def test_bad_parameter_is_refused_naming_it(ros_context: Any) -> None:
     from enavi_sim.config import SimError
     from enavi_sim.node import SimNode
 
-    with pytest.raises(SimError, match="parameter lighting='dusk' is not one of normal, low"):
+    with pytest.raises(SimError, match="parameter lighting = 'dusk': must be one of normal, low"):
         SimNode(context=ros_context, parameter_overrides=_overrides(lighting="dusk"))
+    with pytest.raises(SimError, match="parameter event_width = 2000: must be >= 64 and <= 1280"):
+        SimNode(context=ros_context, parameter_overrides={"event_width": 2000})
+    with pytest.raises(SimError, match="parameter duration_s = 'long': must be a number"):
+        SimNode(context=ros_context, parameter_overrides={"duration_s": "long"})
+
+
+def test_parameters_come_as_a_dict_and_an_integer_is_taken_for_a_float(ros_context: Any) -> None:
+    from enavi_sim.node import SimNode
+
+    sim = SimNode(context=ros_context, parameter_overrides={**SMALL, "duration_s": 2, "lighting": "low"})
+    try:
+        assert sim.config.duration_s == 2.0 and isinstance(sim.config.duration_s, float)
+        assert sim.world.episode.lighting == "low" and sim.world.config.event_width == 160
+    finally:
+        sim.destroy_node()
 
 
 def test_real_time_pacing_never_runs_ahead_of_the_wall_clock(
@@ -158,3 +192,54 @@ def test_real_time_pacing_never_runs_ahead_of_the_wall_clock(
         ros_executor.remove_node(sim)
         sim.destroy_node()
     assert elapsed >= 0.55, f"0.6 simulated seconds took {elapsed:.2f} s of wall time at real_time_factor 1"
+
+
+def _command(*args: str, timeout_s: float = 60.0) -> Any:
+    import os
+    import subprocess
+    import sys
+
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("_ROS_WHEELS_BOOTSTRAP_COMPLETE", "AMENT_PREFIX_PATH")
+    }
+    env["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)  # nothing else on the machine hears this run
+    return subprocess.run(
+        [sys.executable, "-m", "enavi_sim.node", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=env,
+        check=False,
+    )
+
+
+def test_the_command_runs_its_episode_writes_the_final_metrics_and_exits_0(tmp_path: Path) -> None:
+    metrics_file = tmp_path / "metrics.yaml"
+    sizes = [f"-p {name}:={value}" for name, value in SMALL.items()]
+    ros_args = " ".join([*sizes, "-p duration_s:=1", f"-p metrics_file:={metrics_file}"]).split()
+    result = _command("--ros-args", *ros_args)
+    assert result.returncode == 0, result.stderr
+    assert "following metrics: elapsed_s 1.0" in result.stderr, result.stderr
+    metrics = yaml.safe_load(metrics_file.read_text())
+    assert metrics["format"] == "enavi-sim-metrics" and metrics["finished"] is True
+    assert metrics["episode"] == "office_a-P1-S1-normal-000"
+    assert metrics["elapsed_s"] == pytest.approx(1.0, abs=0.04)
+    assert metrics["travelled_m"] < 0.01, "nobody drove: the base stayed put"
+    assert metrics["person_in_view_fraction"] > 0.9 and metrics["collisions"] == 0
+    assert list(tmp_path.iterdir()) == [metrics_file], "no temporary left beside the metrics file"
+
+
+def test_the_command_lists_its_parameters_and_refuses_bad_ones_in_one_line(tmp_path: Path) -> None:
+    helped = _command("--help")
+    assert helped.returncode == 0
+    assert "real_time_factor = 0.0 (>= 0 and <= 100)" in helped.stdout, helped.stdout
+    assert "metrics_file = ''" in helped.stdout
+    refused = _command("--ros-args", "-p", "lighting:=dusk")
+    assert refused.returncode == 1
+    assert refused.stderr.strip().splitlines()[-1] == (
+        "enavi-sim-node: parameter lighting = 'dusk': must be one of normal, low"
+    ), refused.stderr
+    missing = _command("--ros-args", "-p", f"metrics_file:={tmp_path / 'no' / 'such' / 'm.yaml'}")
+    assert missing.returncode == 1 and "its folder does not exist" in missing.stderr
