@@ -322,6 +322,8 @@ class World:
         self._pending_odom: list[tuple[float, OdometrySample]] = []
         self._external_command: tuple[float, float] | None = None
         self.sensors = sensors
+        self.events_total = 0
+        """CD events simulated so far."""
         if sensors:
             self.event_sensor.reset(self._render_event(0.0), 0.0)
 
@@ -353,6 +355,7 @@ class World:
             t = start + (end - start) * j / subframes
             self.event_sensor.feed(t, self._render_event(t))
         events = self.event_sensor.take() if self.sensors else _NO_EVENTS
+        self.events_total += len(events)
         triggers: list[tuple[float, int]] = []
         frame = None
         if frame_index >= 0:

@@ -5,6 +5,7 @@
     enavi-bench codec  [options]    # EVT 3.0 codec vs the evt3 package (enavi_sync.bench_codec)
     enavi-bench sync   [options]    # online/offline synchronization (enavi_sync.bench_sync)
     enavi-bench policy [options]    # policy training and inference (enavi_policy.bench)
+    enavi-bench sim    [options]    # synthetic world speed, sim-s per wall-s (enavi_sim.bench)
 
 Each subcommand lives in its own module, imported only when asked for, with a
 ``main(argv: list[str] | None = None) -> int`` that parses the remaining arguments itself
@@ -28,6 +29,7 @@ SUBCOMMANDS: Final = {
     "codec": ("enavi_sync.bench_codec", "EVT 3.0 decode, fused histogram, scan and encode speeds"),
     "sync": ("enavi_sync.bench_sync", "synchronization latency and conversion speed"),
     "policy": ("enavi_policy.bench", "policy training throughput and inference latency"),
+    "sim": ("enavi_sim.bench", "synthetic world speed: simulated seconds per wall second"),
 }
 """Subcommand -> (module with ``main(argv)``, one-line description)."""
 

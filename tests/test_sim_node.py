@@ -204,7 +204,6 @@ def _command(*args: str, timeout_s: float = 60.0) -> Any:
         for k, v in os.environ.items()
         if k not in ("_ROS_WHEELS_BOOTSTRAP_COMPLETE", "AMENT_PREFIX_PATH")
     }
-    env["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)  # nothing else on the machine hears this run
     return subprocess.run(
         [sys.executable, "-m", "enavi_sim.node", *args],
         capture_output=True,
