@@ -2,7 +2,7 @@
 
 ::
 
-    enavi-bench sim [--presets smoke demo study] [--sample 2] [--seconds S]
+    enavi-bench sim [--presets smoke demo study] [--sample 2] [--seconds S] [--no-command]
                     [--sizes 320x180 640x360 1280x720] [--size-seconds 3] [--node-seconds 5]
                     [--threads 1] [--work DIR] [--output FILE] [--overwrite]
 
@@ -14,7 +14,8 @@ before and after:
   figure); of ``demo`` and ``study``, ``--sample`` person episodes (the first of each lighting,
   so normal and low light both count) and the first calibration episode are written at the
   preset's episode durations (``--seconds`` caps them), and the whole preset's wall time is
-  projected from the measured speed.
+  projected from the measured speed. Unless ``--no-command`` (or ``--seconds``), ``enavi-sim
+  --preset smoke`` is also timed as a fresh process, imports and numba's cache included.
 - **sizes**: one normal-light ``office_a`` P1 S1 episode of ``--size-seconds`` per event-sensor
   size in ``--sizes`` (RGB at the default 400x320), to show how the cost scales with pixels.
 - **closed loop**: ``enavi-sim-node`` in this process (a private ROS context on its own domain,
@@ -22,8 +23,9 @@ before and after:
 
 Speed is simulated time over wall time; CPU seconds per simulated second (the process's CPU
 time, all threads) is the figure that does not depend on what else the machine is doing, and
-1 / (CPU-s per sim-s) is the speed this process would reach on an idle core. Episodes are
-written into ``--work`` (default: a temporary folder, removed at the end).
+1 / (CPU-s per sim-s) is the speed this process would reach on an idle core. A short warm-up
+episode runs first, so that imports and first calls are not charged to the first row. Episodes
+are written into ``--work`` (default: a temporary folder, removed at the end).
 """
 
 from __future__ import annotations
