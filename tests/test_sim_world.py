@@ -383,3 +383,45 @@ def test_explicit_choices_replace_the_presets_own() -> None:
 def test_impossible_requests_are_refused_with_the_reason(call: object, reason: str) -> None:
     with pytest.raises(SimError, match=reason.replace("(", r"\(").replace(")", r"\)")):
         call()  # type: ignore[operator]
+
+
+# --- following metrics (the closed loop's judge) -----------------------------------------------
+
+
+def test_following_metrics_count_time_in_view_distance_error_losses_and_travel() -> None:
+    from enavi_sim.world import LOSS_AFTER_S, FollowingMetrics
+
+    metrics = FollowingMetrics(target_distance_m=1.7)
+    dt = 0.05
+    x = 0.0
+    script = [(2.0, True, 2.0), (1.5, False, 5.0), (1.0, True, 1.7), (0.5, False, 5.0), (1.0, True, 1.4)]
+    for seconds, visible, distance in script:
+        for _ in range(round(seconds / dt)):
+            x += 0.02
+            metrics.update(dt, visible, distance, (x, 0.0))
+    summary = metrics.summary()
+    assert LOSS_AFTER_S == 1.0
+    assert summary["elapsed_s"] == pytest.approx(6.0)
+    assert summary["person_in_view_fraction"] == pytest.approx(4.0 / 6.0)
+    assert summary["losses"] == 1, "1.5 s out of view is a loss, 0.5 s is not"
+    assert summary["mean_distance_m"] == pytest.approx((2 * 2.0 + 1 * 1.7 + 1 * 1.4) / 4)
+    assert summary["mean_distance_error_m"] == pytest.approx((2 * 0.3 + 0 + 1 * 0.3) / 4)
+    steps = sum(round(seconds / dt) for seconds, _, _ in script)
+    assert summary["travelled_m"] == pytest.approx(0.02 * (steps - 1), rel=1e-6), "from the first update on"
+
+
+def test_a_robot_nobody_drives_loses_the_person_and_its_metrics_say_so() -> None:
+    world = World(WorldConfig(), _episode(path="P2", duration_s=30.0), external_driver=True, sensors=False)
+    while not world.done:
+        world.step_period()
+    summary = world.metrics.summary()
+    assert summary["travelled_m"] < 0.01, f"the idle base drove {summary['travelled_m']:.3f} m"
+    assert summary["losses"] >= 1, f"{summary['losses']} losses while the person walked away"
+    assert summary["person_in_view_fraction"] < 0.9, (
+        f"person in view {summary['person_in_view_fraction']:.0%} of the time from a standing robot"
+    )
+    assert summary["mean_distance_error_m"] > 1.0, (
+        f"distance error {summary['mean_distance_error_m']:.2f} m with nobody following"
+    )
+    assert summary["path_progress_fraction"] > 0.3
+    assert summary["collisions"] == 0
