@@ -19,4 +19,6 @@ Modules, from the world's parts to its shells:
 - :mod:`enavi_sim.node`: ``enavi-sim-node``, the world live in closed loop (the only rclpy user);
 - :mod:`enavi_sim.analysis`: the lesson measures (expert correlations, RGB detector recall,
   event localisation) on decoded episodes.
+- :mod:`enavi_sim.bench`: ``enavi-bench sim``, the world's speed in simulated seconds per wall
+  second.
 """

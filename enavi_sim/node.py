@@ -94,12 +94,18 @@ class SimNodeConfig:
         threads: compute threads.
     """
 
-    map: str = parameter("office_a", "map", choices=MAP_NAMES)
+    map: str = parameter(
+        "office_a", "floor plan (office_a for training; lab_b, hallway_c held out)", choices=MAP_NAMES
+    )
     path: str = parameter("P1", "the person's path (P1 simple, P2/P3 more turns)", choices=PATH_NAMES)
-    subject: str = parameter("S1", "the subject", choices=tuple(SUBJECTS))
-    lighting: str = parameter("normal", "lighting", choices=LIGHTINGS)
-    duration_s: float = parameter(30.0, "simulated seconds to run, s", minimum=0.2, maximum=3600.0)
-    seed: int = parameter(0, "episode seed", minimum=0, maximum=2**31 - 1)
+    subject: str = parameter(
+        "S1", "the person (S1 tall, dark jacket; S2 shorter, striped shirt)", choices=tuple(SUBJECTS)
+    )
+    lighting: str = parameter("normal", "light (low: 1/300 of normal)", choices=LIGHTINGS)
+    duration_s: float = parameter(
+        30.0, "simulated seconds to run, then the final metrics", minimum=0.2, maximum=3600.0
+    )
+    seed: int = parameter(0, "episode seed (same seed, same world)", minimum=0, maximum=2**31 - 1)
     event_width: int = parameter(
         640, "event sensor width, pixels", minimum=MIN_EVENT_SIZE[0], maximum=MAX_EVENT_SIZE[0]
     )

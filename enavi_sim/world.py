@@ -60,12 +60,17 @@ LOSS_AFTER_S = 1.0
 """Following metrics: the person out of view for this long counts as one loss."""
 BOARD_SQUARES = (9, 6)
 """Calibration board: squares along its width and height."""
-BOARD_SQUARE_M = 0.05
+BOARD_SQUARE_M = 0.07
+"""Side of one square, m (a 63 x 42 cm board: squares of about 10 px or more in the default RGB image)."""
 BOARD_MARGIN_M = 0.03
 BOARD_INNER_CORNERS = (BOARD_SQUARES[0] - 1) * (BOARD_SQUARES[1] - 1)
 """Inner corners of the calibration board (what OpenCV's checkerboard finder reports)."""
 BOARD_BLINK_HZ = 4.0
 """The calibration board blinks (lit/dark) at this rate, 50% duty."""
+BOARD_HOLD_S = 1.0
+"""The board is held still this long at each pose ..."""
+BOARD_MOVE_S = 0.3
+"""... then moved to the next pose in this long: 2.5 s show two still poses, 6 s all five, 8 s six."""
 
 
 _NO_EVENTS = EventBatch(
@@ -622,7 +627,7 @@ class World:
     def _board(self, t_s: float) -> FloatArray:
         """The calibration board at ``t_s``: held at a few poses in turn, blinking."""
         poses = _BOARD_POSES
-        hold_s, move_s = 1.4, 0.6
+        hold_s, move_s = BOARD_HOLD_S, BOARD_MOVE_S
         cycle = hold_s + move_s
         k = int(t_s // cycle)
         phase = t_s - k * cycle

@@ -307,6 +307,26 @@ def test_calibration_episode_shows_a_blinking_checkerboard_to_both_cameras(calib
     assert np.median(inside) > 0.5, f"only {np.median(inside):.0%} of the blink's events on the board"
 
 
+@pytest.mark.slow
+def test_enavi_calibrate_recovers_the_homography_from_the_smoke_calibration_episode(
+    smoke_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The shortest preset calibration episode (2.5 s) already holds two still poses of the board."""
+    from enavi_sync.calibrate import main as calibrate_main
+    from enavi_sync.homography import load_calibration
+
+    out = tmp_path / "homography.yaml"
+    capsys.readouterr()
+    assert calibrate_main([str(smoke_run / "office_a-calibration-normal-002"), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    views = int(printed.split("enavi-calibrate: ")[1].split()[0])
+    truth_rms = float(printed.split("true homography: RMS ")[1].split()[0])
+    calibration = load_calibration(out)
+    assert views >= 2 and calibration.inliers >= 70, printed
+    # two poses near the centre: the fit extrapolates to the frame's edges (8 s: < 1 px, test_sync_sim)
+    assert calibration.rms_error_px < 1.0 and truth_rms < 2.5, printed
+
+
 # --- reproducibility, storage, faults ----------------------------------------------------------
 
 
