@@ -383,3 +383,149 @@ def tune_pid(
         v_max_mps=v_max,
         omega_max_rps=omega_max,
     )
+
+
+class OnlinePid:
+    """:func:`pid_actions` one frame at a time, for a robot that sees frames as they come.
+
+    Fed the frames of an episode in order, it returns exactly what :func:`pid_actions` returns for
+    them (the same integrators, resets and finite differences), so the baseline drives as it is
+    scored. The first frame's time step is 1/30 s, as there.
+    """
+
+    def __init__(self, gains: PidGains) -> None:
+        self.gains = gains
+        self._previous_t_s: float | None = None
+        self._integral = [0.0, 0.0]  # omega, v
+        self._previous_error: list[float | None] = [None, None]
+
+    def step(
+        self, box: npt.NDArray[np.float64], t_s: float, width: int, height: int
+    ) -> npt.NDArray[np.float32]:
+        """The action ``[v, omega]`` (float32) for one frame's box (NaN: nobody seen) at time ``t_s``."""
+        features = pid_features(np.asarray(box, np.float64).reshape(1, 4), np.array([t_s]), width, height)
+        dt = t_s - self._previous_t_s if self._previous_t_s is not None else 1 / 30
+        dt = dt if dt > 0 else 1 / 30
+        self._previous_t_s = t_s
+        if not features.visible[0]:
+            self._integral = [0.0, 0.0]
+            self._previous_error = [None, None]
+            return np.zeros(2, np.float32)
+        gains = self.gains
+        errors = (float(features.heading_error[0]), gains.height_setpoint - float(features.box_height[0]))
+        outputs = []
+        for axis, (error, (kp, ki, kd)) in enumerate(
+            zip(
+                errors,
+                ((gains.kp_omega, gains.ki_omega, gains.kd_omega), (gains.kp_v, gains.ki_v, gains.kd_v)),
+                strict=True,
+            )
+        ):
+            self._integral[axis] = float(
+                np.clip(self._integral[axis] + error * dt, -gains.integral_limit, gains.integral_limit)
+            )
+            previous = self._previous_error[axis]
+            derivative = (error - previous) / dt if previous is not None else 0.0
+            self._previous_error[axis] = error
+            outputs.append(np.array([error, self._integral[axis], derivative]) @ np.array([kp, ki, kd]))
+        omega, v = outputs
+        return np.array(
+            [
+                np.clip(v, -gains.v_max_mps, gains.v_max_mps),
+                np.clip(omega, -gains.omega_max_rps, gains.omega_max_rps),
+            ],
+            dtype=np.float32,
+        )
+
+
+def load_gains(path: Path | str) -> PidGains:
+    """The baseline's gains from an ``enavi-eval`` report (folder or its ``report.json``) or a JSON file.
+
+    A plain JSON file holds the :class:`PidGains` fields as one object.
+
+    Raises:
+        PolicyError: the file is missing, not JSON, or holds no complete set of gains.
+    """
+    import json  # noqa: PLC0415 - only the loaders need it
+
+    path = Path(path)
+    file = path / "report.json" if path.is_dir() else path
+    try:
+        document = json.loads(file.read_text(encoding="utf-8"))
+    except OSError as error:
+        msg = f"baseline gains {file}: cannot read it ({error.strerror or error})"
+        raise PolicyError(msg) from error
+    except json.JSONDecodeError as error:
+        msg = f"baseline gains {file}: not JSON ({error})"
+        raise PolicyError(msg) from error
+    candidates: list[Any] = [document]
+    if isinstance(document, dict):
+        candidates += [m.get("gains") for m in document.get("methods", []) if isinstance(m, dict)]
+    names = [field.name for field in dataclasses.fields(PidGains)]
+    for candidate in candidates:
+        if isinstance(candidate, dict) and all(name in candidate for name in names):
+            try:
+                return PidGains(**{name: float(candidate[name]) for name in names})
+            except (TypeError, ValueError) as error:
+                msg = f"baseline gains {file}: a gain is not a number ({error})"
+                raise PolicyError(msg) from error
+    msg = (
+        f"baseline gains {file}: no detector+PID gains in it (expected an enavi-eval report with a baseline)"
+    )
+    raise PolicyError(msg)
+
+
+class BaselineRunner:
+    """The detector+PID baseline as a model the policy node can run (its ``baseline`` backend).
+
+    ``predict_at(rgb, events, stamp_ns)`` detects the person in the observation's RGB image and
+    steps :class:`OnlinePid` at the observation's stamp. It keeps state between observations, so
+    one runner serves one stream.
+
+    Args:
+        gains_path: an ``enavi-eval`` report (folder or ``report.json``) or a gains JSON file.
+        detector: ``hog`` or ``yolo`` (the oracle needs ground truth, which a robot does not have).
+        yolo_weights: the YOLO weight file (detector ``yolo``).
+    """
+
+    modality = "rgb"
+    input_hw: tuple[int, int] | None = None
+
+    def __init__(
+        self, gains_path: Path | str, *, detector: str = "hog", yolo_weights: Path | str = "yolov8n.pt"
+    ) -> None:
+        if detector == "oracle":
+            msg = (
+                "detector oracle needs the simulator's ground truth, which observations do not carry; "
+                "use hog or yolo"
+            )
+            raise PolicyError(msg)
+        self.gains = load_gains(gains_path)
+        made = make_detector(detector, yolo_weights=yolo_weights)
+        assert isinstance(made, HogDetector | YoloDetector)
+        self.detector: HogDetector | YoloDetector = made
+        self.pid = OnlinePid(self.gains)
+        self._first_stamp_ns: int | None = None
+        self._last_stamp_ns: int | None = None
+        self.description = f"{Path(gains_path).name} (baseline, {detector} + PID)"
+
+    def predict_at(
+        self, rgb: npt.NDArray[np.uint8] | None, events: npt.NDArray[np.uint16] | None, stamp_ns: int
+    ) -> npt.NDArray[np.float32]:
+        """The action for the observation stamped ``stamp_ns`` (ns)."""
+        if rgb is None:
+            msg = "the baseline needs the observation's RGB image"
+            raise PolicyError(msg)
+        if self._first_stamp_ns is None:
+            self._first_stamp_ns = stamp_ns
+        self._last_stamp_ns = stamp_ns
+        box = self.detector.detect(rgb)
+        t_s = (stamp_ns - self._first_stamp_ns) * 1e-9
+        return self.pid.step(box, t_s, int(rgb.shape[1]), int(rgb.shape[0]))
+
+    def predict(
+        self, rgb: npt.NDArray[np.uint8] | None, events: npt.NDArray[np.uint16] | None
+    ) -> npt.NDArray[np.float32]:
+        """The action for an observation without a stamp: one nominal frame (1/30 s) after the last."""
+        stamp_ns = 0 if self._last_stamp_ns is None else self._last_stamp_ns + 33_333_333
+        return self.predict_at(rgb, events, stamp_ns)

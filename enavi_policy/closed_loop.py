@@ -44,9 +44,14 @@ def _parser() -> argparse.ArgumentParser:
     driver = parser.add_mutually_exclusive_group(required=True)
     driver.add_argument("--model", type=Path, help="exported .onnx file or checkpoint folder")
     driver.add_argument(
-        "--baseline", type=Path, metavar="GAINS", help="enavi-eval report folder or gains JSON of the baseline"
+        "--baseline",
+        type=Path,
+        metavar="GAINS",
+        help="enavi-eval report folder or gains JSON of the baseline",
     )
-    parser.add_argument("--detector", default="hog", help="the baseline's detector: hog or yolo (default hog)")
+    parser.add_argument(
+        "--detector", default="hog", help="the baseline's detector: hog or yolo (default hog)"
+    )
     parser.add_argument("--yolo-weights", type=Path, default=Path("yolov8n.pt"), help="YOLO weight file")
     parser.add_argument("--map", default="office_a", help="map (default office_a)")
     parser.add_argument("--path", default="P1", help="the person's path (default P1)")

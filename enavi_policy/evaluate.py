@@ -58,6 +58,7 @@ from enavi_policy.baseline import (
 from enavi_policy.checkpoint import TRAIN_CONFIG_FILE, LoadedPolicy, load_policy, resolve_checkpoint
 from enavi_policy.data import EpisodeRef, split_episodes
 from enavi_policy.errors import PolicyError
+from enavi_policy.metrics import mae
 from enavi_sync import episode_file as ef
 from enavi_sync.cli import atomic_output, command
 
@@ -115,15 +116,6 @@ class EpisodeScore:
     def total_mae(self) -> float:
         """Mean of the linear and angular MAE (the paper's "Total MAE")."""
         return (self.linear_mae_mps + self.angular_mae_rps) / 2
-
-
-def mae(predicted: npt.NDArray[Any], expert: npt.NDArray[Any]) -> tuple[float, float, int]:
-    """``(linear MAE, angular MAE, frames scored)`` over the frames whose expert action is finite."""
-    known = np.isfinite(expert).all(axis=1)
-    if not known.any():
-        return math.nan, math.nan, 0
-    error = np.abs(np.asarray(predicted, np.float64)[known] - np.asarray(expert, np.float64)[known])
-    return float(error[:, 0].mean()), float(error[:, 1].mean()), int(known.sum())
 
 
 def _read_rows(path: Path, key: str) -> npt.NDArray[Any]:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -67,7 +68,7 @@ from enavi_policy.policy_runner import (
 from enavi_sync.cli import command
 from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
 
-__all__ = ["PolicyNode", "PolicyNodeConfig", "main"]
+__all__ = ["PolicyAnswer", "PolicyNode", "PolicyNodeConfig", "main"]
 
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 """Commands and diagnostics: reliable, depth 10."""
@@ -134,11 +135,33 @@ class PolicyNodeConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PolicyAnswer:
+    """What the node did with one observation the model answered (for in-process callers).
+
+    Attributes:
+        stamp_ns: the observation's header stamp (ROS time, ns).
+        action: the model's output ``[v m/s, omega rad/s]``, before any shaping.
+        command: the Twist published in answer, after clamps and acceleration limits; None when
+            nothing was published for it (disabled, teleop driving, observation already stale).
+        inference_s: time the model took, s (wall clock).
+        receive_to_publish_s: the observation's arrival at the node to the publish of ``command``,
+            s (wall clock, whatever clock the node's timers use); NaN when nothing was published.
+    """
+
+    stamp_ns: int
+    action: npt.NDArray[np.float32]
+    command: Velocity | None
+    inference_s: float
+    receive_to_publish_s: float
+
+
+@dataclasses.dataclass(frozen=True)
 class _Observation:
     rgb: npt.NDArray[np.uint8] | None
     events: npt.NDArray[np.uint16] | None
     observation_time_s: float
     stamp_ns: int
+    received_wall_s: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +171,7 @@ class _Inference:
     observation_time_s: float
     stamp_ns: int
     inference_s: float
+    received_wall_s: float
 
 
 class _InferenceWorker:
@@ -155,6 +179,8 @@ class _InferenceWorker:
 
     def __init__(self, runner: PolicyRunner, on_done: Callable[[], None]) -> None:
         self._runner = runner
+        # A runner that keeps state over time (the detector+PID baseline) takes the stamp too.
+        self._predict_at: Callable[..., npt.NDArray[np.float32]] | None = getattr(runner, "predict_at", None)
         self._on_done = on_done
         self._condition = threading.Condition()
         self._pending: _Observation | None = None
@@ -196,14 +222,19 @@ class _InferenceWorker:
             action: npt.NDArray[np.float32] | None = None
             error: str | None = None
             try:
-                action = self._runner.predict(job.rgb, job.events)
+                if self._predict_at is not None:
+                    action = self._predict_at(job.rgb, job.events, job.stamp_ns)
+                else:
+                    action = self._runner.predict(job.rgb, job.events)
             except Exception as failure:  # any model failure: no action, the timer sends zeros
                 error = f"{type(failure).__name__}: {failure}"
             elapsed_s = time.perf_counter() - started
             with self._condition:
                 if self._stopping:
                     return
-                self._result = _Inference(action, error, job.observation_time_s, job.stamp_ns, elapsed_s)
+                self._result = _Inference(
+                    action, error, job.observation_time_s, job.stamp_ns, elapsed_s, job.received_wall_s
+                )
             self._on_done()
 
 
@@ -217,6 +248,8 @@ class PolicyNode(Node):
         parameter_overrides: parameter values by name, e.g. ``{"model_path": "fusion.onnx"}``.
         cli_args: ROS command-line arguments, e.g. ``["--ros-args", "--params-file", path]``.
         runner: an already loaded model (in-process use); ``model_path`` is then not loaded.
+        answer_listener: called on the executor thread with a :class:`PolicyAnswer` for every
+            observation the model answered (in-process use: enavi-replay).
 
     Raises:
         PolicyCommandError: a parameter is refused.
@@ -232,6 +265,7 @@ class PolicyNode(Node):
         parameter_overrides: Mapping[str, Any] | None = None,
         cli_args: list[str] | None = None,
         runner: PolicyRunner | None = None,
+        answer_listener: Callable[[PolicyAnswer], None] | None = None,
     ) -> None:
         overrides = [Parameter(name, value=value) for name, value in (parameter_overrides or {}).items()]
         super().__init__(
@@ -281,6 +315,7 @@ class PolicyNode(Node):
         self._mode = Mode.DISABLED
         self._last_error = ""
         self._result_stamp_ns = 0
+        self._answer_listener = answer_listener
 
         self._warm_up()
         message_type = TwistStamped if wiring.stamped else Twist
@@ -336,7 +371,7 @@ class PolicyNode(Node):
             self.get_logger().error(f"observation refused: {error}", throttle_duration_sec=5.0)
             return
         stamp_ns = Time.from_msg(message.header.stamp).nanoseconds
-        if self._worker.submit(_Observation(rgb, events, now_s, stamp_ns)):
+        if self._worker.submit(_Observation(rgb, events, now_s, stamp_ns, time.perf_counter())):
             self.counters["observations_skipped_busy"] += 1
 
     def _image(self, image: Any, name: str) -> npt.NDArray[Any]:
@@ -368,7 +403,12 @@ class PolicyNode(Node):
         self._result_stamp_ns = result.stamp_ns
         v_mps, omega_rps = (float(x) for x in result.action)
         self.core.on_action(Velocity(v_mps, omega_rps), result.observation_time_s)
-        self._decide(new_action=True)
+        command = self._decide(new_action=True)
+        if self._answer_listener is not None:
+            latency_s = time.perf_counter() - result.received_wall_s if command is not None else math.nan
+            self._answer_listener(
+                PolicyAnswer(result.stamp_ns, result.action, command, result.inference_s, latency_s)
+            )
 
     def _on_teleop_state(self, message: Bool) -> None:
         self.core.on_teleop_state(bool(message.data), self._now_s())
@@ -391,19 +431,22 @@ class PolicyNode(Node):
     def _on_timer(self) -> None:
         self._decide(new_action=False)
 
-    def _decide(self, *, new_action: bool) -> None:
+    def _decide(self, *, new_action: bool) -> Velocity | None:
+        """Publish what the core decides; return the command when it answers a new action."""
         decision = self.core.step(self._now_s(), new_action=new_action)
         if decision.note:
             self.get_logger().warning(decision.note)
         self._mode = decision.mode
         if decision.command is None:
-            return
+            return None
         self._publish_command(decision.command)
         if decision.observation_time_s is not None:
             self._latency_receive_ms.append(1e3 * (self._now_s() - decision.observation_time_s))
             if self._result_stamp_ns > 0:
                 stamp_age_ns = self.get_clock().now().nanoseconds - self._result_stamp_ns
                 self._latency_stamp_ms.append(1e-6 * stamp_age_ns)
+            return decision.command
+        return None
 
     def _publish_command(self, velocity: Velocity) -> None:
         twist = Twist()
