@@ -463,6 +463,11 @@ class PolicyNode(Node):
         if velocity.linear_mps == 0.0 and velocity.angular_rps == 0.0:
             self.counters["zeros_published"] += 1
 
+    @property
+    def last_error(self) -> str:
+        """The latest refused observation's or failed inference's reason ("" when none)."""
+        return self._last_error
+
     def statistics(self) -> dict[str, float]:
         """Counters and percentiles (ms) over the latest ``statistics_window`` samples.
 

@@ -299,6 +299,9 @@ def replay(
     if not model.exists():
         msg = f"model {model}: no such file or folder"
         raise ReplayError(msg)
+    if not (bag / "metadata.yaml").is_file():
+        msg = f"{bag}: not a recorded episode (no rosbag2 metadata.yaml in it)"
+        raise ReplayError(msg)
     sync_params = load_params_file(params) if params is not None else SyncParams()
     source = open_source(bag, sync_params)
     started = time.monotonic()
@@ -353,6 +356,12 @@ def replay(
                 "inference_errors": policy.counters["inference_errors"],
             }
             description = policy.runner.description
+            if counts["observations"] and not policy.counters["inferences"]:
+                msg = (
+                    f"{bag}: the policy answered none of the {counts['observations']} observations "
+                    f"({policy.last_error or 'no reason given'})"
+                )
+                raise ReplayError(msg)
         finally:
             for node in (player.node, policy, sync_node):
                 executor.remove_node(node)
