@@ -1,4 +1,4 @@
-"""enavi-replay: a bag through the real sync and policy nodes scores as enavi-eval scores its converted episode."""
+"""enavi-replay: a bag through the real sync and policy nodes scores as enavi-eval scores its episode file."""
 
 from __future__ import annotations
 
@@ -97,7 +97,7 @@ def test_replay_mae_matches_enavi_eval_on_the_converted_episode(
 def test_replay_refuses_bad_input_in_one_line(
     episode: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    bag, params, _ = episode
+    bag, _, _ = episode
     model = tmp_path / "tiny.onnx"
     from enavi_policy.tiny_onnx import build_tiny_policy
 
