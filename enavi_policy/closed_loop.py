@@ -26,12 +26,357 @@ and status 1.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
+from enavi_policy.replay import (
+    ReplayError,
+    percentiles_ms,
+    policy_parameters,
+    private_ros,
+    ros_call,
+    spin_until,
+    sync_arguments,
+    write_json,
+)
 from enavi_sync.cli import command
 
-__all__ = ["main"]
+__all__ = ["CLOSED_LOOP_POLICY_DEFAULTS", "ClosedLoopResult", "EpisodeSetup", "main", "run_closed_loop"]
+
+CLOSED_LOOP_POLICY_DEFAULTS: dict[str, Any] = {"max_linear_mps": 0.7}
+"""Policy-node settings of a closed-loop run beyond the node's own defaults (``--policy-params``
+and the flags override them): the speed limit is the simulated Kobuki's top speed, 0.7 m/s, as the
+expert drives up to it; the robot's params file keeps 0.5."""
+
+_GATE_TIMEOUT_S = 60.0  # longest wall wait for the pipeline to answer one frame (a slow detector)
+_METRIC_FIELDS = (
+    "elapsed_s",
+    "person_in_view_fraction",
+    "mean_distance_m",
+    "mean_distance_error_m",
+    "target_distance_m",
+    "losses",
+    "loss_after_s",
+    "collisions",
+    "travelled_m",
+    "path_progress_fraction",
+    "finished",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSetup:
+    """The simulated episode a closed-loop run drives (enavi-sim-node's parameters)."""
+
+    map: str = "office_a"
+    path: str = "P1"
+    subject: str = "S1"
+    lighting: str = "normal"
+    duration_s: float = 20.0
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopResult:
+    """One closed-loop run (``to_json()`` is what ``--json`` writes).
+
+    Attributes:
+        episode: the episode spec.
+        driver: ``{"kind": "policy" | "baseline", "model": description, "path": ...}``.
+        metrics: the final ``enavi_msgs/FollowingMetrics`` as a mapping of its fields.
+        frames: observations the sync node published.
+        answered: observations the policy answered.
+        commands: Twists the policy node published (zeros included).
+        zeros: zero Twists among them.
+        latency_ms: ``{"observation_to_twist": {...}, "inference": {...}}`` (wall clock, ms).
+        gate_timeouts: frames the world went on without an answer (nothing answered within 60 s).
+        wall_s: the run's duration.
+    """
+
+    episode: dict[str, Any]
+    driver: dict[str, str]
+    metrics: dict[str, Any]
+    frames: int
+    answered: int
+    commands: int
+    zeros: int
+    latency_ms: dict[str, dict[str, float]]
+    gate_timeouts: int
+    wall_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        """The result as a JSON-ready mapping (NaN as null)."""
+        from enavi_policy.replay import _json_ready  # noqa: PLC0415 - one NaN rule for both commands
+
+        return dict(_json_ready(dataclasses.asdict(self)))
+
+    def summary(self) -> str:
+        """A few lines for the terminal."""
+        m = self.metrics
+        e = self.episode
+        return "\n".join(
+            [
+                f"{e['map']} {e['path']} {e['subject']} {e['lighting']} light, {e['duration_s']:.1f} s, "
+                f"seed {e['seed']}: {self.driver['model']}",
+                f"in view {m['person_in_view_fraction']:.3f}, mean distance {m['mean_distance_m']:.2f} m "
+                f"(target {m['target_distance_m']:.2f}, mean error {m['mean_distance_error_m']:.2f}), "
+                f"losses {m['losses']}, collisions {m['collisions']}, travelled {m['travelled_m']:.2f} m, "
+                f"path progress {m['path_progress_fraction']:.3f}",
+                f"frames {self.frames}, answered {self.answered}, "
+                f"Twists {self.commands} ({self.zeros} zero), "
+                f"observation->Twist p50 {self.latency_ms['observation_to_twist']['p50']:.1f} ms, "
+                f"p99 {self.latency_ms['observation_to_twist']['p99']:.1f} ms, {self.wall_s:.0f} s",
+            ]
+        )
+
+
+def run_closed_loop(
+    setup: EpisodeSetup,
+    *,
+    model: Path | str | None = None,
+    baseline: Path | str | None = None,
+    detector: str = "hog",
+    yolo_weights: Path | str = "yolov8n.pt",
+    params: Path | str | None = None,
+    policy_params: Path | str | None = None,
+    sim_overrides: dict[str, Any] | None = None,
+    domain_id: int | None = None,
+) -> ClosedLoopResult:
+    """Drive one simulated episode with a policy (``model``) or the baseline (``baseline`` gains).
+
+    The world steps one frame at a time, and only once the sync node has taken everything it
+    published and the policy has answered every observation (lock-step on simulation time), so
+    the result does not depend on how fast this machine is.
+
+    Args:
+        setup: the episode.
+        model: an exported ``.onnx`` file or a checkpoint folder.
+        baseline: an ``enavi-eval`` report (folder or ``report.json``) or gains JSON (instead of
+            ``model``).
+        detector: the baseline's detector, ``hog`` or ``yolo``.
+        yolo_weights: the YOLO weight file.
+        params: the sync node's parameters file (None: its defaults).
+        policy_params: the policy node's parameters file (None: its defaults and
+            :data:`CLOSED_LOOP_POLICY_DEFAULTS`).
+        sim_overrides: further enavi-sim-node parameters (e.g. smaller sensors in tests).
+        domain_id: the private graph's ROS domain.
+
+    Raises:
+        EnaviError: a model, gains file, parameter or file that cannot be used.
+    """
+    if (model is None) == (baseline is None):
+        msg = "give a model or baseline gains (one of them)"
+        raise ReplayError(msg)
+    driver_path = Path(model if model is not None else baseline)  # type: ignore[arg-type]
+    for path, what in ((params, "--params"), (policy_params, "--policy-params")):
+        if path is not None and not Path(path).is_file():
+            msg = f"{what} {path}: no such file"
+            raise ReplayError(msg)
+    if not driver_path.exists():
+        msg = f"{'model' if model is not None else 'baseline gains'} {driver_path}: no such file or folder"
+        raise ReplayError(msg)
+    extra: dict[str, Any] = {} if policy_params is not None else dict(CLOSED_LOOP_POLICY_DEFAULTS)
+    if baseline is not None:
+        extra.update(backend="baseline", baseline_detector=detector, yolo_weights=str(yolo_weights))
+    overrides, policy_args = policy_parameters(
+        driver_path, Path(policy_params) if policy_params else None, "commands/velocity", **extra
+    )
+    started = time.monotonic()
+    answers: list[Any] = []
+    with private_ros(domain_id) as (context, executor):
+        nodes = _Nodes()
+        try:
+            nodes.build(
+                context,
+                sync_args=sync_arguments(Path(params) if params else None),
+                policy_overrides=overrides,
+                policy_args=policy_args,
+                on_answer=answers.append,
+                sim_values={**dataclasses.asdict(setup), **(sim_overrides or {})},
+            )
+            for node in nodes.all:
+                executor.add_node(node)
+            nodes.gate.arm(executor)
+            while not nodes.sim.finished:
+                executor.spin_once(timeout_sec=0.01)
+            spin_until(executor, lambda: bool(nodes.finals) and nodes.gate.idle(), 10.0)
+            metrics = _metrics(nodes.finals[-1] if nodes.finals else None, nodes.sim)
+            counts = {
+                "frames": nodes.sync.published,
+                "commands": nodes.policy.counters["commands_published"],
+                "zeros": nodes.policy.counters["zeros_published"],
+            }
+            description = nodes.policy.runner.description
+            gate_timeouts = nodes.gate.timeouts
+        finally:
+            for node in reversed(nodes.all):
+                if node in executor.get_nodes():
+                    executor.remove_node(node)
+                node.destroy_node()
+    answered = [a for a in answers if a.command is not None]
+    return ClosedLoopResult(
+        episode=dataclasses.asdict(setup),
+        driver={
+            "kind": "policy" if model is not None else "baseline",
+            "model": description,
+            "path": str(driver_path),
+        },
+        metrics=metrics,
+        frames=int(counts["frames"]),
+        answered=len(answered),
+        commands=int(counts["commands"]),
+        zeros=int(counts["zeros"]),
+        latency_ms={
+            "observation_to_twist": percentiles_ms([a.receive_to_publish_s for a in answered]),
+            "inference": percentiles_ms([a.inference_s for a in answers]),
+        },
+        gate_timeouts=gate_timeouts,
+        wall_s=time.monotonic() - started,
+    )
+
+
+class _Nodes:
+    """The closed loop's nodes, made in order (each one that was made is destroyed afterwards)."""
+
+    def __init__(self) -> None:
+        self.all: list[Any] = []
+        self.finals: list[Any] = []
+
+    def build(
+        self,
+        context: Any,
+        *,
+        sync_args: list[str],
+        policy_overrides: dict[str, Any],
+        policy_args: list[str],
+        on_answer: Any,
+        sim_values: dict[str, Any],
+    ) -> None:
+        import rclpy  # noqa: PLC0415 - ROS is loaded here only
+        from enavi_msgs.msg import FollowingMetrics  # noqa: PLC0415
+        from rclpy.parameter import Parameter  # noqa: PLC0415
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: PLC0415
+
+        from enavi_policy.policy_node import PolicyNode  # noqa: PLC0415
+        from enavi_sim.config import SimError  # noqa: PLC0415
+        from enavi_sim.node import SimNode  # noqa: PLC0415
+        from enavi_sync.sync_node import SyncNode  # noqa: PLC0415
+
+        self.sync = ros_call("enavi-sync-node", lambda: SyncNode(context=context, cli_args=sync_args))
+        self.all.append(self.sync)
+        self.policy = ros_call(
+            "enavi-policy-node",
+            lambda: PolicyNode(
+                context=context,
+                parameter_overrides=policy_overrides,
+                cli_args=policy_args or None,
+                answer_listener=on_answer,
+            ),
+        )
+        self.all.append(self.policy)
+        self.gate = _PipelineGate(self.sync, self.policy)
+        try:
+            self.sim = SimNode(
+                context=context,
+                parameter_overrides=[Parameter(k, value=v) for k, v in sim_values.items()],
+                step_gate=self.gate,
+            )
+        except SimError as error:
+            raise ReplayError(str(error)) from error
+        self.gate.sim = self.sim
+        self.all.append(self.sim)
+        listener = rclpy.create_node("enavi_closed_loop", context=context, start_parameter_services=False)
+        self.all.append(listener)
+        latched = QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
+
+        def on_metrics(message: Any) -> None:
+            if message.finished:
+                self.finals.append(message)
+
+        listener.create_subscription(FollowingMetrics, "/enavi_sim/metrics", on_metrics, latched)
+
+
+def _metrics(message: Any, sim: Any) -> dict[str, Any]:
+    if message is not None:
+        return {name: getattr(message, name) for name in _METRIC_FIELDS}
+    summary = dict(sim.final_metrics or {})  # the latched message did not arrive: the node's own copy
+    summary.setdefault("finished", True)
+    summary.setdefault("loss_after_s", math.nan)
+    return summary
+
+
+class _PipelineGate:
+    """True when the sync node has taken all the world published and the policy has answered.
+
+    Until :meth:`arm` is called (the nodes have discovered each other) the world waits.
+    """
+
+    def __init__(self, sync_node: Any, policy: Any) -> None:
+        self.sync_node = sync_node
+        self.policy = policy
+        self.sim: Any = None
+        self.armed = False
+        self.timeouts = 0
+        self._waiting_since: float | None = None
+
+    def arm(self, executor: Any) -> None:
+        """Wait (wall clock, bounded) until the topics are connected, then let the world step."""
+        sim, sync_node, params = self.sim, self.sync_node, self.sync_node.params
+        connected = spin_until(
+            executor,
+            lambda: (
+                all(
+                    sync_node.count_publishers(topic) >= 1
+                    for topic in (params.events_topic, params.image_topic, params.odom_topic)
+                )
+                and sync_node.count_subscribers(sync_node.node_params.observation_topic) >= 1
+                and sim.count_publishers(sim.config.command_topic) >= 1
+                and self.policy.count_publishers("/clock") >= 1
+            ),
+            timeout_s=10.0,
+        )
+        if not connected:
+            msg = "the closed loop's nodes did not discover each other within 10 s"
+            raise ReplayError(msg)
+        self.armed = True
+
+    def idle(self) -> bool:
+        """The sync node has taken everything the world published; the policy answered it all."""
+        received, published = self.sync_node.received, self.sim.published
+        counters = self.policy.counters
+        done = (
+            counters["inferences"]
+            + counters["observations_rejected"]
+            + counters["inference_errors"]
+            + counters["observations_skipped_busy"]
+        )
+        return (
+            all(received[k] >= published[k] for k in ("events", "image", "odom"))
+            and counters["observations_received"] >= self.sync_node.published
+            and done >= counters["observations_received"]
+        )
+
+    def __call__(self) -> bool:
+        """Whether the world may step: :meth:`idle`, or a minute of waiting for it."""
+        if not self.armed:
+            return False
+        if self.idle():
+            self._waiting_since = None
+            return True
+        now = time.monotonic()
+        if self._waiting_since is None:
+            self._waiting_since = now
+        if now - self._waiting_since > _GATE_TIMEOUT_S:  # a message lost in DDS: go on, and say so
+            self.timeouts += 1
+            self._waiting_since = None
+            return True
+        return False
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,7 +395,7 @@ def _parser() -> argparse.ArgumentParser:
         help="enavi-eval report folder or gains JSON of the baseline",
     )
     parser.add_argument(
-        "--detector", default="hog", help="the baseline's detector: hog or yolo (default hog)"
+        "--detector", default="hog", choices=("hog", "yolo"), help="the baseline's detector (default hog)"
     )
     parser.add_argument("--yolo-weights", type=Path, default=Path("yolov8n.pt"), help="YOLO weight file")
     parser.add_argument("--map", default="office_a", help="map (default office_a)")
@@ -63,14 +408,38 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--policy-params", type=Path, help="enavi-policy-node parameters file")
     parser.add_argument("--json", type=Path, help="also write the result as JSON to this file")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
+    parser.add_argument("--domain-id", type=int, help="ROS domain of the private graph (default: random)")
     return parser
 
 
 @command("enavi-closed-loop")
 def main(argv: list[str] | None = None) -> int:
     """Drive one episode; see the module docstring. Returns the exit status."""
-    _parser().parse_args(sys.argv[1:] if argv is None else argv)
-    raise NotImplementedError("enavi-closed-loop: being written on branch drive")
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if args.json is not None and args.json.exists() and not args.overwrite:
+        msg = f"{args.json} exists already (use --overwrite to replace it)"
+        raise ReplayError(msg)
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        msg = f"--domain-id {args.domain_id}: must be in 0..232"
+        raise ReplayError(msg)
+    if not 0.2 <= args.duration_s <= 3600:
+        msg = f"--duration-s {args.duration_s}: must be in 0.2..3600"
+        raise ReplayError(msg)
+    setup = EpisodeSetup(args.map, args.path, args.subject, args.light, args.duration_s, args.seed)
+    result = run_closed_loop(
+        setup,
+        model=args.model,
+        baseline=args.baseline,
+        detector=args.detector,
+        yolo_weights=args.yolo_weights,
+        params=args.params,
+        policy_params=args.policy_params,
+        domain_id=args.domain_id,
+    )
+    print(result.summary())
+    if args.json is not None:
+        write_json(args.json, result.to_json(), overwrite=args.overwrite)
+    return 0
 
 
 if __name__ == "__main__":

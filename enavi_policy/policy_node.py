@@ -91,10 +91,18 @@ class PolicyNodeError(PolicyCommandError):
 class PolicyNodeConfig:
     """The node's model and wiring; every field is a ROS parameter (beside CommandConfig's)."""
 
-    model_path: str = parameter("", "exported .onnx file or checkpoint folder")
-    backend: str = parameter(
-        "auto", "onnx, torch, or auto (a folder: torch, a file: onnx)", choices=("auto", "onnx", "torch")
+    model_path: str = parameter(
+        "", "exported .onnx file or checkpoint folder (backend baseline: enavi-eval report or gains JSON)"
     )
+    backend: str = parameter(
+        "auto",
+        "onnx, torch, baseline (detector + PID), or auto (a folder: torch, a file: onnx)",
+        choices=("auto", "onnx", "torch", "baseline"),
+    )
+    baseline_detector: str = parameter(
+        "hog", "backend baseline: the person detector, hog or yolo", choices=("hog", "yolo")
+    )
+    yolo_weights: str = parameter("yolov8n.pt", "backend baseline with detector yolo: the weight file")
     providers: tuple[str, ...] = parameter(
         ("cpu",), "ONNX Runtime execution providers by preference: tensorrt, cuda, cpu (or full names)"
     )
@@ -283,6 +291,8 @@ class PolicyNode(Node):
                 spin_wait=wiring.onnx_spin_wait,
                 tensorrt_cache_dir=wiring.tensorrt_cache_dir,
                 torch_device=wiring.torch_device,
+                baseline_detector=wiring.baseline_detector,
+                yolo_weights=wiring.yolo_weights,
             )
         if runner.modality not in MODALITY_INPUTS:
             msg = f"model modality {runner.modality!r} is not one of {sorted(MODALITY_INPUTS)}"

@@ -290,17 +290,24 @@ def load_runner(
     spin_wait: bool = False,
     tensorrt_cache_dir: str = "",
     torch_device: str = "cpu",
+    baseline_detector: str = "hog",
+    yolo_weights: str = "yolov8n.pt",
 ) -> PolicyRunner:
     """Load the model at ``model_path`` with the backend asked for.
 
     Args:
-        model_path: an ``.onnx`` file or a checkpoint folder.
-        backend: ``"onnx"``, ``"torch"`` or ``"auto"`` (a folder: torch; a file: onnx).
+        model_path: an ``.onnx`` file or a checkpoint folder (backend ``baseline``: an
+            ``enavi-eval`` report folder or a gains JSON file).
+        backend: ``"onnx"``, ``"torch"``, ``"baseline"`` (the detector+PID baseline,
+            :class:`enavi_policy.baseline.BaselineRunner`) or ``"auto"`` (a folder: torch; a file:
+            onnx).
         providers: ONNX Runtime execution providers, in order of preference.
         threads: ONNX Runtime intra-op threads.
         spin_wait: whether ONNX Runtime's threads spin between operators.
         tensorrt_cache_dir: TensorRT engine cache folder (ONNX backend).
         torch_device: torch device (torch backend).
+        baseline_detector: ``hog`` or ``yolo`` (baseline backend).
+        yolo_weights: the YOLO weight file (baseline backend with ``yolo``).
 
     Returns:
         The loaded runner.
@@ -311,6 +318,12 @@ def load_runner(
     if not model_path:
         msg = "parameter model_path = '': name an exported .onnx file or a checkpoint folder"
         raise PolicyRunnerError(msg)
+    if backend == "baseline":
+        baseline = importlib.import_module("enavi_policy.baseline")
+        runner: PolicyRunner = baseline.BaselineRunner(
+            model_path, detector=baseline_detector, yolo_weights=yolo_weights
+        )
+        return runner
     if backend == "auto":
         backend = "torch" if Path(model_path).is_dir() else "onnx"
     if backend == "torch":

@@ -19,10 +19,12 @@ once more, with ``finished: true``, at the end; the node then logs them and stop
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import heapq
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import rclpy
@@ -188,11 +190,18 @@ class SimNode(Node):
 
     Args:
         node_name: the node's name.
+        step_gate: in-process lock-step (enavi-closed-loop): the world steps to the next frame only
+            while this returns true (e.g. once the nodes under test have answered the last one).
         **kwargs: passed to ``rclpy.node.Node`` (``context``, ``cli_args``, ``parameter_overrides``).
     """
 
-    def __init__(self, node_name: str = "enavi_sim", **kwargs: Any) -> None:
+    def __init__(
+        self, node_name: str = "enavi_sim", *, step_gate: Callable[[], bool] | None = None, **kwargs: Any
+    ) -> None:
         super().__init__(node_name, **kwargs)
+        self._step_gate = step_gate
+        self.published: collections.Counter[str] = collections.Counter()
+        """Messages published so far per topic role (events, image, camera_info, odom)."""
         self.config = self._read_parameters()
         set_threads(self.config.threads)
         self.world = World(self.config.world(), self.config.episode(), external_driver=True)
@@ -251,6 +260,8 @@ class SimNode(Node):
 
     def _tick(self) -> None:
         if self.finished:
+            return
+        if self._step_gate is not None and not self._step_gate():
             return
         config = self.config
         if config.wait_for_command_s > 0 and self._commands_seen == self._commands_at_frame:
@@ -322,6 +333,7 @@ class SimNode(Node):
         while self._outbox and (now_ns is None or self._outbox[0][0] <= now_ns):
             _, _, key, data = heapq.heappop(self._outbox)
             self._topic_publishers[key].publish(data)
+            self.published[key] += 1
 
     def _publish_metrics(self, *, finished: bool) -> None:
         now_ns = self.world.clocks.host_ns(self.world.time_s)

@@ -4,7 +4,9 @@
 /**:
   ros__parameters:
     model_path: ""                 # exported .onnx file (enavi-export --format onnx) or checkpoint folder
-    backend: auto                  # auto: a folder -> torch, a file -> onnx
+    backend: auto                  # auto: a folder -> torch, a file -> onnx; baseline: detector + PID
+    baseline_detector: hog         # backend baseline: hog or yolo (model_path: an enavi-eval report)
+    yolo_weights: yolov8n.pt
     providers: [cpu]               # Jetson: [tensorrt, cuda, cpu] with onnxruntime-gpu installed
     onnx_threads: 2
     onnx_spin_wait: false          # true: a little faster on an idle CPU, but steals it from the drivers

@@ -1,0 +1,148 @@
+"""enavi-closed-loop: the sim, sync and policy nodes in one process, in lock-step, judged by their metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from enavi_policy.baseline import BaselineRunner, OnlinePid, PidGains, load_gains, pid_actions, pid_features
+from enavi_policy.closed_loop import EpisodeSetup, main, run_closed_loop
+from enavi_policy.errors import PolicyError
+from enavi_policy.tiny_onnx import build_tiny_policy
+
+SMALL_SIM = {"event_width": 160, "event_height": 90, "rgb_width": 128, "rgb_height": 96}
+GAINS = PidGains(
+    kp_omega=0.8,
+    ki_omega=0.1,
+    kd_omega=0.05,
+    kp_v=1.5,
+    ki_v=0.2,
+    kd_v=0.1,
+    height_setpoint=0.6,
+    integral_limit=1.0,
+    v_max_mps=0.7,
+    omega_max_rps=1.0,
+)
+
+
+def _constant_model(path: Path, bias_v: float) -> Path:
+    """A fusion model whose output ignores the observation: v = 0.5 tanh(bias_v) m/s, no turning."""
+    return build_tiny_policy(
+        path, modality="fusion", height=180, width=320, weights=[[0, 0]] * 3, bias=(bias_v, 0.0)
+    )
+
+
+@pytest.mark.ros
+def test_the_policy_drives_the_simulated_base_and_the_metrics_follow(tmp_path: Path) -> None:
+    setup = EpisodeSetup(duration_s=1.5)
+    forward = run_closed_loop(
+        setup, model=_constant_model(tmp_path / "forward.onnx", 1.0), sim_overrides=SMALL_SIM
+    )
+    still = run_closed_loop(
+        setup, model=_constant_model(tmp_path / "still.onnx", 0.0), sim_overrides=SMALL_SIM
+    )
+    for result in (forward, still):
+        assert result.metrics["finished"] and result.metrics["elapsed_s"] == pytest.approx(1.5, abs=0.05)
+        assert 40 <= result.frames <= 46  # one observation per frame at 30 Hz
+        assert result.answered == result.frames  # lock-step: every frame answered before the next
+        assert result.gate_timeouts == 0
+    # 0.5 tanh(1) = 0.38 m/s after the acceleration limits (0.8 m/s^2) and the base's own ramp.
+    assert 0.25 < forward.metrics["travelled_m"] < 0.57
+    assert still.metrics["travelled_m"] < 0.01
+    assert forward.metrics["mean_distance_m"] < still.metrics["mean_distance_m"]
+    latency = forward.latency_ms["observation_to_twist"]
+    assert 0 < latency["p50"] <= latency["p99"]
+
+
+@pytest.mark.ros
+def test_enavi_closed_loop_drives_with_the_baseline_and_writes_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    gains = tmp_path / "gains.json"
+    gains.write_text(json.dumps(dataclasses.asdict(GAINS)))
+    out = tmp_path / "run.json"
+    argv = [
+        "--baseline",
+        str(gains),
+        "--duration-s",
+        "1.0",
+        "--light",
+        "low",
+        "--seed",
+        "3",
+        "--json",
+        str(out),
+    ]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert result["driver"]["kind"] == "baseline" and "hog + PID" in result["driver"]["model"]
+    assert result["episode"] == {
+        "map": "office_a",
+        "path": "P1",
+        "subject": "S1",
+        "lighting": "low",
+        "duration_s": 1.0,
+        "seed": 3,
+    }
+    assert result["metrics"]["finished"] and result["answered"] == result["frames"] >= 25
+    assert f"travelled {result['metrics']['travelled_m']:.2f} m" in printed
+
+
+def test_enavi_closed_loop_refuses_bad_input_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    model = _constant_model(tmp_path / "m.onnx", 0.0)
+    existing = tmp_path / "exists.json"
+    existing.write_text("{}")
+    not_gains = tmp_path / "not_gains.json"
+    not_gains.write_text('{"kp_omega": 1}')
+    cases = [
+        (["--model", str(tmp_path / "missing.onnx")], "missing.onnx: no such file"),
+        (["--model", str(model), "--light", "dusk"], "lighting='dusk' is not one of normal, low"),
+        (["--model", str(model), "--json", str(existing)], "exists already"),
+        (["--baseline", str(not_gains)], "no detector+PID gains in it"),
+        (["--model", str(model), "--params", str(tmp_path / "none.yaml")], "none.yaml: no such file"),
+        (["--model", str(model), "--duration-s", "0"], "--duration-s 0.0"),
+    ]
+    for argv, reason in cases:
+        assert main(argv) == 1, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith("enavi-closed-loop: ") and reason in err[-1], (argv, err)
+    assert existing.read_text() == "{}"
+
+
+def test_online_pid_gives_the_offline_baselines_actions() -> None:
+    rng = np.random.default_rng(4)
+    n, width, height = 60, 320, 180
+    centre = 160 + 60 * np.sin(np.arange(n) / 7)
+    tall = 60 + 30 * np.cos(np.arange(n) / 11)
+    boxes = np.stack([centre - 20, 100 - tall / 2, centre + 20, 100 + tall / 2], axis=1)
+    boxes[rng.random(n) < 0.15] = np.nan  # frames where nobody is seen
+    t_s = np.cumsum(rng.uniform(0.03, 0.04, n))
+    offline = pid_actions(pid_features(boxes, t_s - t_s[0], width, height), GAINS)
+    pid = OnlinePid(GAINS)
+    online = np.stack([pid.step(box, t - t_s[0], width, height) for box, t in zip(boxes, t_s, strict=True)])
+    np.testing.assert_allclose(online, offline, atol=1e-6)
+    assert np.abs(offline).max() > 0.05 and (offline[np.isnan(boxes[:, 0])] == 0).all()
+
+
+def test_baseline_gains_come_from_an_eval_report_or_a_file(tmp_path: Path) -> None:
+    report = tmp_path / "report"
+    report.mkdir()
+    document = {"methods": [{"name": "ENP-Event"}, {"name": "HOG + PID", "gains": dataclasses.asdict(GAINS)}]}
+    (report / "report.json").write_text(json.dumps(document))
+    assert load_gains(report) == GAINS == load_gains(report / "report.json")
+    runner = BaselineRunner(report)
+    assert runner.modality == "rgb" and "hog + PID" in runner.description
+    blank = np.zeros((180, 320, 3), np.uint8)
+    assert runner.predict_at(blank, None, 1_000_000_000).tolist() == [0.0, 0.0]  # nobody seen: stand still
+    with pytest.raises(PolicyError, match="oracle needs the simulator's ground truth"):
+        BaselineRunner(report, detector="oracle")
+    with pytest.raises(PolicyError, match="not JSON"):
+        (tmp_path / "bad.json").write_text("{")
+        load_gains(tmp_path / "bad.json")
