@@ -1,6 +1,7 @@
 """Observation -> Twist latency of enavi-policy-node, measured with real ONNX models on this machine.
 
     .venv/bin/python tools/bench_policy_node.py [--duration-s 20] [--repeats 3] [--threads 2]
+        [--model FUSION.onnx]
 
 What it does, per model and repeat:
 
@@ -21,6 +22,8 @@ Models, side by side in one run:
   over the two feature tokens, an MLP head; the contract's preprocessing (ImageNet normalisation,
   log1p on event counts) and output scaling inside the graph; exported with
   ``torch.onnx.export(dynamo=True)``, 180x320 inputs.
+- or, with ``--model``, that file: an ENP-Fusion exported with ``enavi-export --format onnx`` from
+  a trained checkpoint (any modality the contract allows; the feeder's observations carry both).
 - ``tiny``: :mod:`enavi_policy.tiny_onnx` (microseconds of inference): the node's own overhead.
 
 Before the node runs, ONNX Runtime alone is timed on the same fusion model (``--direct-runs``
@@ -239,6 +242,7 @@ def main() -> int:
     parser.add_argument("--threads", default="1,2", help="ONNX Runtime intra-op thread counts to compare")
     parser.add_argument("--direct-runs", type=int, default=300)
     parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument("--model", type=Path, help="an exported model to time instead of the stand-in")
     parser.add_argument("--feed", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.feed is not None:
@@ -256,7 +260,11 @@ def main() -> int:
         "direct_fusion_ms": {},
     }
     with tempfile.TemporaryDirectory() as folder:
-        fusion = build_fusion_model(Path(folder) / "fusion.onnx")
+        if args.model is not None and not args.model.is_file():
+            print(f"bench_policy_node: --model {args.model}: no such file", file=sys.stderr)
+            return 1
+        fusion = args.model if args.model is not None else build_fusion_model(Path(folder) / "fusion.onnx")
+        results["model"] = str(args.model) if args.model is not None else "fusion stand-in (random weights)"
         tiny = build_tiny_policy(Path(folder) / "tiny.onnx", height=HEIGHT, width=WIDTH)
         configs = [(f"fusion, {t} thr", fusion, t) for t in thread_counts]
         configs.append((f"tiny, {thread_counts[0]} thr", tiny, thread_counts[0]))
