@@ -2,22 +2,31 @@ r"""``enavi-closed-loop``: a policy (or the detector+PID baseline) drives the sy
 
 ::
 
-    enavi-closed-loop --model CKPT_DIR|MODEL.onnx | --baseline GAINS \
+    enavi-closed-loop --model CKPT_DIR|MODEL.onnx | --baseline GAINS | --expert \
         [--map office_a] [--path P1] [--subject S1] [--light normal|low] [--duration-s 20] [--seed 0] \
         [--detector hog|yolo] [--yolo-weights FILE] [--params SYNC.yaml] [--policy-params POLICY.yaml] \
-        [--json FILE] [--overwrite]
+        [--json FILE] [--overwrite] [--domain-id N]
 
-One process, a private ROS context, one executor, simulation time: ``enavi-sim-node`` (the world,
-no expert; the episode spec from the flags), ``enavi-sync-node`` (``--params``) and
-``enavi-policy-node`` (enabled, ``require_teleop: false``, the rest from ``--policy-params``),
-wired by their default topics exactly as on the robot. The baseline is a backend of the policy
-node (``backend: baseline``: the detector on each observation's RGB image, then the PID
-controllers of :mod:`enavi_policy.baseline` with gains from an ``enavi-eval`` report or a JSON
-file), so it drives through the same clamps, acceleration limits and timeouts as the policies.
+One process, a private ROS context (its own domain, localhost discovery, as enavi-replay's), one
+executor, simulation time: ``enavi-sim-node`` (the world, no expert; the episode spec from the
+flags), ``enavi-sync-node`` (``--params``) and ``enavi-policy-node`` (``use_sim_time``, enabled,
+``require_teleop: false``, ``max_linear_mps: 0.7`` — the simulated Kobuki's top speed, which the
+expert uses — unless ``--policy-params`` says otherwise), wired by their default topics exactly as
+on the robot. Lock-step: the world steps to the next frame only once the sync node has taken all
+it published and the policy has answered every observation, so the metrics do not depend on how
+fast or busy this machine is (the same run gives the same numbers); a command acts in the world
+at the simulated instant of the frame it answers, plus the base's own latency.
+
+The baseline is a backend of the policy node (``backend: baseline``: the detector on each
+observation's RGB image, then the PID controllers of :mod:`enavi_policy.baseline`, stepped per
+observation by :class:`~enavi_policy.baseline.OnlinePid`, with gains from an ``enavi-eval``
+report or a JSON file), so it drives through the same clamps, acceleration limits and timeouts
+as the policies. ``--expert`` is the reference: the simulated teleoperator drives the same
+episode (no sensors, no ROS).
 
 Printed (and written with ``--json``): the final ``enavi_msgs/FollowingMetrics`` of the run
 (time with the person in view, distance kept, losses, collisions, distance travelled, path
-progress), with the episode spec and the driver.
+progress), with the episode spec, the driver, and the observation->Twist latency (wall clock).
 
 Exit status 0 on success; a model, gains file or parameter that cannot be used ends with one line
 and status 1.
@@ -45,7 +54,14 @@ from enavi_policy.replay import (
 )
 from enavi_sync.cli import command
 
-__all__ = ["CLOSED_LOOP_POLICY_DEFAULTS", "ClosedLoopResult", "EpisodeSetup", "main", "run_closed_loop"]
+__all__ = [
+    "CLOSED_LOOP_POLICY_DEFAULTS",
+    "ClosedLoopResult",
+    "EpisodeSetup",
+    "expert_metrics",
+    "main",
+    "run_closed_loop",
+]
 
 CLOSED_LOOP_POLICY_DEFAULTS: dict[str, Any] = {"max_linear_mps": 0.7}
 """Policy-node settings of a closed-loop run beyond the node's own defaults (``--policy-params``
@@ -302,6 +318,29 @@ class _Nodes:
         listener.create_subscription(FollowingMetrics, "/enavi_sim/metrics", on_metrics, latched)
 
 
+def expert_metrics(setup: EpisodeSetup, *, sim_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The simulated teleoperator's own following metrics on the same episode (the reference).
+
+    The world runs with its expert driving and no sensors (the person's walk, drawn from its own
+    seeded stream, is the one the closed-loop drivers meet); no ROS.
+
+    Raises:
+        EnaviError: a bad episode spec (as enavi-sim-node would refuse it).
+    """
+    from enavi_sim.config import SimError  # noqa: PLC0415
+    from enavi_sim.node import SimNodeConfig  # noqa: PLC0415
+    from enavi_sim.world import LOSS_AFTER_S, World  # noqa: PLC0415
+
+    try:
+        config = SimNodeConfig(**{**dataclasses.asdict(setup), **(sim_overrides or {})})
+        world = World(config.world(), config.episode(), external_driver=False, sensors=False)
+    except SimError as error:
+        raise ReplayError(str(error)) from error
+    while not world.done:
+        world.step_period()
+    return {**world.metrics.summary(), "loss_after_s": LOSS_AFTER_S, "finished": True}
+
+
 def _metrics(message: Any, sim: Any) -> dict[str, Any]:
     if message is not None:
         return {name: getattr(message, name) for name in _METRIC_FIELDS}
@@ -394,6 +433,9 @@ def _parser() -> argparse.ArgumentParser:
         metavar="GAINS",
         help="enavi-eval report folder or gains JSON of the baseline",
     )
+    driver.add_argument(
+        "--expert", action="store_true", help="the reference: the simulated teleoperator drives (no ROS)"
+    )
     parser.add_argument(
         "--detector", default="hog", choices=("hog", "yolo"), help="the baseline's detector (default hog)"
     )
@@ -426,6 +468,25 @@ def main(argv: list[str] | None = None) -> int:
         msg = f"--duration-s {args.duration_s}: must be in 0.2..3600"
         raise ReplayError(msg)
     setup = EpisodeSetup(args.map, args.path, args.subject, args.light, args.duration_s, args.seed)
+    if args.expert:
+        started = time.monotonic()
+        metrics = expert_metrics(setup)
+        result = ClosedLoopResult(
+            episode=dataclasses.asdict(setup),
+            driver={"kind": "expert", "model": "the simulated teleoperator", "path": ""},
+            metrics=metrics,
+            frames=0,
+            answered=0,
+            commands=0,
+            zeros=0,
+            latency_ms={"observation_to_twist": percentiles_ms([]), "inference": percentiles_ms([])},
+            gate_timeouts=0,
+            wall_s=time.monotonic() - started,
+        )
+        print(result.summary())
+        if args.json is not None:
+            write_json(args.json, result.to_json(), overwrite=args.overwrite)
+        return 0
     result = run_closed_loop(
         setup,
         model=args.model,

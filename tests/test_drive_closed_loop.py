@@ -146,3 +146,13 @@ def test_baseline_gains_come_from_an_eval_report_or_a_file(tmp_path: Path) -> No
     with pytest.raises(PolicyError, match="not JSON"):
         (tmp_path / "bad.json").write_text("{")
         load_gains(tmp_path / "bad.json")
+
+
+def test_the_expert_reference_drives_the_same_episode_without_ros(tmp_path: Path) -> None:
+    out = tmp_path / "expert.json"
+    assert main(["--expert", "--duration-s", "3", "--light", "low", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["driver"]["kind"] == "expert" and result["episode"]["lighting"] == "low"
+    metrics = result["metrics"]
+    assert metrics["finished"] and metrics["elapsed_s"] == pytest.approx(3.0, abs=0.05)
+    assert metrics["travelled_m"] > 0.5 and metrics["person_in_view_fraction"] > 0.9
