@@ -68,7 +68,8 @@ CLOSED_LOOP_POLICY_DEFAULTS: dict[str, Any] = {"max_linear_mps": 0.7}
 and the flags override them): the speed limit is the simulated Kobuki's top speed, 0.7 m/s, as the
 expert drives up to it; the robot's params file keeps 0.5."""
 
-_GATE_TIMEOUT_S = 60.0  # longest wall wait for the pipeline to answer one frame (a slow detector)
+_GATE_TIMEOUT_S = 60.0  # longest wall wait for the policy to answer one frame (a slow detector)
+_TRANSPORT_TIMEOUT_S = 2.0  # a message not taken by then was lost in DDS
 _METRIC_FIELDS = (
     "elapsed_s",
     "person_in_view_fraction",
@@ -109,7 +110,8 @@ class ClosedLoopResult:
         commands: Twists the policy node published (zeros included).
         zeros: zero Twists among them.
         latency_ms: ``{"observation_to_twist": {...}, "inference": {...}}`` (wall clock, ms).
-        gate_timeouts: frames the world went on without an answer (nothing answered within 60 s).
+        lost: messages lost between the nodes (best-effort topics), per kind; the world went on.
+        answer_timeouts: frames the world went on without the policy's answer (none in 60 s).
         wall_s: the run's duration.
     """
 
@@ -121,7 +123,8 @@ class ClosedLoopResult:
     commands: int
     zeros: int
     latency_ms: dict[str, dict[str, float]]
-    gate_timeouts: int
+    lost: dict[str, int]
+    answer_timeouts: int
     wall_s: float
 
     def to_json(self) -> dict[str, Any]:
@@ -145,7 +148,9 @@ class ClosedLoopResult:
                 f"frames {self.frames}, answered {self.answered}, "
                 f"Twists {self.commands} ({self.zeros} zero), "
                 f"observation->Twist p50 {self.latency_ms['observation_to_twist']['p50']:.1f} ms, "
-                f"p99 {self.latency_ms['observation_to_twist']['p99']:.1f} ms, {self.wall_s:.0f} s",
+                f"p99 {self.latency_ms['observation_to_twist']['p99']:.1f} ms, {self.wall_s:.0f} s"
+                + (f"; lost in transport {self.lost}" if any(self.lost.values()) else "")
+                + (f"; {self.answer_timeouts} frames unanswered" if self.answer_timeouts else ""),
             ]
         )
 
@@ -227,7 +232,7 @@ def run_closed_loop(
                 "zeros": nodes.policy.counters["zeros_published"],
             }
             description = nodes.policy.runner.description
-            gate_timeouts = nodes.gate.timeouts
+            lost, answer_timeouts = dict(nodes.gate.lost), nodes.gate.answer_timeouts
         finally:
             for node in reversed(nodes.all):
                 if node in executor.get_nodes():
@@ -250,7 +255,8 @@ def run_closed_loop(
             "observation_to_twist": percentiles_ms([a.receive_to_publish_s for a in answered]),
             "inference": percentiles_ms([a.inference_s for a in answers]),
         },
-        gate_timeouts=gate_timeouts,
+        lost=lost,
+        answer_timeouts=answer_timeouts,
         wall_s=time.monotonic() - started,
     )
 
@@ -353,6 +359,9 @@ def _metrics(message: Any, sim: Any) -> dict[str, Any]:
 class _PipelineGate:
     """True when the sync node has taken all the world published and the policy has answered.
 
+    Best-effort messages lost in DDS would hold the world forever: a message not taken within
+    ``_TRANSPORT_TIMEOUT_S`` (wall; in-process delivery takes milliseconds) is counted as lost and
+    no longer waited for. An answer is waited for up to ``_GATE_TIMEOUT_S`` (a slow model).
     Until :meth:`arm` is called (the nodes have discovered each other) the world waits.
     """
 
@@ -361,7 +370,10 @@ class _PipelineGate:
         self.policy = policy
         self.sim: Any = None
         self.armed = False
-        self.timeouts = 0
+        self.lost: dict[str, int] = dict.fromkeys(("events", "image", "odom", "observations"), 0)
+        """Messages given up on, per kind."""
+        self.answer_timeouts = 0
+        """Frames the world went on without the policy's answer."""
         self._waiting_since: float | None = None
 
     def arm(self, executor: Any) -> None:
@@ -385,9 +397,18 @@ class _PipelineGate:
             raise ReplayError(msg)
         self.armed = True
 
-    def idle(self) -> bool:
-        """The sync node has taken everything the world published; the policy answered it all."""
+    def _missing(self) -> dict[str, int]:
+        """Messages published and neither taken nor given up on yet, per kind."""
         received, published = self.sync_node.received, self.sim.published
+        missing = {k: published[k] - received[k] - self.lost[k] for k in ("events", "image", "odom")}
+        missing["observations"] = (
+            self.sync_node.published
+            - self.policy.counters["observations_received"]
+            - self.lost["observations"]
+        )
+        return missing
+
+    def _unanswered(self) -> int:
         counters = self.policy.counters
         done = (
             counters["inferences"]
@@ -395,14 +416,14 @@ class _PipelineGate:
             + counters["inference_errors"]
             + counters["observations_skipped_busy"]
         )
-        return (
-            all(received[k] >= published[k] for k in ("events", "image", "odom"))
-            and counters["observations_received"] >= self.sync_node.published
-            and done >= counters["observations_received"]
-        )
+        return counters["observations_received"] - done
+
+    def idle(self) -> bool:
+        """The sync node has taken everything the world published; the policy answered it all."""
+        return all(n <= 0 for n in self._missing().values()) and self._unanswered() <= 0
 
     def __call__(self) -> bool:
-        """Whether the world may step: :meth:`idle`, or a minute of waiting for it."""
+        """Whether the world may step: :meth:`idle`, or given up waiting (class docstring)."""
         if not self.armed:
             return False
         if self.idle():
@@ -411,8 +432,16 @@ class _PipelineGate:
         now = time.monotonic()
         if self._waiting_since is None:
             self._waiting_since = now
-        if now - self._waiting_since > _GATE_TIMEOUT_S:  # a message lost in DDS: go on, and say so
-            self.timeouts += 1
+        waited_s = now - self._waiting_since
+        missing = self._missing()
+        if any(n > 0 for n in missing.values()):
+            if waited_s > _TRANSPORT_TIMEOUT_S:
+                for kind, count in missing.items():
+                    self.lost[kind] += max(count, 0)
+                self._waiting_since = now
+            return False
+        if waited_s > _GATE_TIMEOUT_S:
+            self.answer_timeouts += 1
             self._waiting_since = None
             return True
         return False
@@ -480,7 +509,8 @@ def main(argv: list[str] | None = None) -> int:
             commands=0,
             zeros=0,
             latency_ms={"observation_to_twist": percentiles_ms([]), "inference": percentiles_ms([])},
-            gate_timeouts=0,
+            lost={},
+            answer_timeouts=0,
             wall_s=time.monotonic() - started,
         )
         print(result.summary())

@@ -49,7 +49,7 @@ def test_the_policy_drives_the_simulated_base_and_the_metrics_follow(tmp_path: P
         assert result.metrics["finished"] and result.metrics["elapsed_s"] == pytest.approx(1.5, abs=0.05)
         assert 40 <= result.frames <= 46  # one observation per frame at 30 Hz
         assert result.answered == result.frames  # lock-step: every frame answered before the next
-        assert result.gate_timeouts == 0
+        assert result.answer_timeouts == 0 and not any(result.lost.values())
     # 0.5 tanh(1) = 0.38 m/s after the acceleration limits (0.8 m/s^2) and the base's own ramp.
     assert 0.25 < forward.metrics["travelled_m"] < 0.57
     assert still.metrics["travelled_m"] < 0.01
