@@ -221,7 +221,7 @@ def run_closed_loop(
             )
             for node in nodes.all:
                 executor.add_node(node)
-            nodes.gate.arm(executor)
+            nodes.gate.arm(executor, nodes.listener)
             while not nodes.sim.finished:
                 executor.spin_once(timeout_sec=0.01)
             spin_until(executor, lambda: bool(nodes.finals) and nodes.gate.idle(), 10.0)
@@ -313,6 +313,7 @@ class _Nodes:
         self.all.append(self.sim)
         listener = rclpy.create_node("enavi_closed_loop", context=context, start_parameter_services=False)
         self.all.append(listener)
+        self.listener = listener
         latched = QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
         )
@@ -376,8 +377,14 @@ class _PipelineGate:
         """Frames the world went on without the policy's answer."""
         self._waiting_since: float | None = None
 
-    def arm(self, executor: Any) -> None:
-        """Wait (wall clock, bounded) until the topics are connected, then let the world step."""
+    def arm(self, executor: Any, clock_node: Any) -> None:
+        """Wait (wall clock, bounded) until the topics are connected, then let the world step.
+
+        Before the first step the nodes on simulation time are told the world's start time (by
+        ``clock_node``), so that the first observation is not judged against time zero.
+        """
+        from rosgraph_msgs.msg import Clock  # noqa: PLC0415
+
         sim, sync_node, params = self.sim, self.sync_node, self.sync_node.params
         connected = spin_until(
             executor,
@@ -395,6 +402,19 @@ class _PipelineGate:
         if not connected:
             msg = "the closed loop's nodes did not discover each other within 10 s"
             raise ReplayError(msg)
+        start_ns = int(sim.world.clocks.host_ns(sim.world.time_s))
+        publisher = clock_node.create_publisher(Clock, "/clock", 1)
+        message = Clock()
+        message.clock.sec, message.clock.nanosec = divmod(start_ns, 1_000_000_000)
+
+        def started() -> bool:
+            publisher.publish(message)
+            return all(n.get_clock().now().nanoseconds == start_ns for n in (self.policy, sync_node))
+
+        if not spin_until(executor, started, 10.0):
+            msg = "the closed loop's nodes did not take the simulation clock within 10 s"
+            raise ReplayError(msg)
+        clock_node.destroy_publisher(publisher)
         self.armed = True
 
     def _missing(self) -> dict[str, int]:
