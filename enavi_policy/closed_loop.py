@@ -436,7 +436,7 @@ class _PipelineGate:
             + counters["inference_errors"]
             + counters["observations_skipped_busy"]
         )
-        return counters["observations_received"] - done
+        return int(counters["observations_received"] - done)
 
     def idle(self) -> bool:
         """The sync node has taken everything the world published; the policy answered it all."""

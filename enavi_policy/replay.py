@@ -110,7 +110,7 @@ class ReplayResult:
 
     def to_json(self) -> dict[str, Any]:
         """The result as a JSON-ready mapping (NaN as null)."""
-        return _json_ready(dataclasses.asdict(self))
+        return dict(_json_ready(dataclasses.asdict(self)))
 
     def summary(self) -> str:
         """A few lines for the terminal."""
@@ -180,18 +180,20 @@ def private_ros(domain_id: int | None = None) -> Iterator[tuple[Any, Any]]:
     import rclpy  # noqa: PLC0415 - ROS is loaded only by the commands that run nodes
     from rclpy.context import Context  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+    from rclpy.utilities import try_shutdown  # noqa: PLC0415
 
     if domain_id is None:
         configured = os.environ.get("ROS_DOMAIN_ID", "")
         domain_id = int(configured) if configured.isdigit() else random.randint(120, 229)
     context = Context()
-    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     executor = SingleThreadedExecutor(context=context)
     try:
         yield context, executor
     finally:
         executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown(context=context)
+        try_shutdown(context=context)
 
 
 def _check_file(path: Path | None, what: str) -> None:
@@ -521,7 +523,7 @@ class BagPlayer:
                 + counters["inference_errors"]
                 + counters["observations_skipped_busy"]
             )
-            return received >= sync_node.published and done >= received
+            return bool(received >= sync_node.published and done >= received)
 
         self._wait(answered, "the policy's answer to an observation", self.answer_timeout_s)
 
