@@ -7,7 +7,7 @@ r"""``enavi-closed-loop``: a policy (or the detector+PID baseline) drives the sy
         [--detector hog|yolo] [--yolo-weights FILE] [--params SYNC.yaml] [--policy-params POLICY.yaml] \
         [--json FILE] [--overwrite] [--domain-id N]
 
-One process, a private ROS context (its own domain, localhost discovery, as enavi-replay's), one
+One process, a private ROS context (no discovery beyond the process, as enavi-replay's), one
 executor, simulation time: ``enavi-sim-node`` (the world, no expert; the episode spec from the
 flags), ``enavi-sync-node`` (``--params``) and ``enavi-policy-node`` (``use_sim_time``, enabled,
 ``require_teleop: false``, ``max_linear_mps: 0.7`` — the simulated Kobuki's top speed, which the

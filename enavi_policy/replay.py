@@ -24,7 +24,7 @@ scores on the episode converted with ``enavi-convert``) and for the Twists the n
 its clamps and acceleration limits); and the observation->Twist latency (arrival of the
 observation at the policy node to the publish of its Twist, wall clock) and the inference time,
 as percentiles. The ROS graph is private: a domain of its own (``--domain-id``, default a random
-one in 120-229 unless ``ROS_DOMAIN_ID`` is set), localhost discovery.
+one in 200-232 unless ``ROS_DOMAIN_ID`` is set), and no discovery beyond the process.
 
 Exit status 0 on success; a bag, model or parameter file that cannot be used ends with one line
 and status 1.
@@ -172,11 +172,11 @@ def spin_until(executor: Any, condition: Callable[[], bool], timeout_s: float) -
 def private_ros(domain_id: int | None = None) -> Iterator[tuple[Any, Any]]:
     """A private rclpy context and a SingleThreadedExecutor on it, shut down afterwards.
 
-    The graph is kept to this machine (localhost discovery) and to one domain: ``domain_id``, else
-    ``ROS_DOMAIN_ID`` when set, else a random one in 120-229 (so a replay or a closed-loop run
-    next to a live robot does not talk to its nodes).
+    The context does no discovery at all (``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF`` while it is
+    initialised): its nodes, which share one DDS participant, see each other and nothing else, so
+    a replay or closed-loop run next to a live robot, or next to another run, never mixes with
+    it. ``domain_id`` (default ``ROS_DOMAIN_ID``, else a random one in 200-232) is a second fence.
     """
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy  # noqa: PLC0415 - ROS is loaded only by the commands that run nodes
     from rclpy.context import Context  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
@@ -185,9 +185,17 @@ def private_ros(domain_id: int | None = None) -> Iterator[tuple[Any, Any]]:
 
     if domain_id is None:
         configured = os.environ.get("ROS_DOMAIN_ID", "")
-        domain_id = int(configured) if configured.isdigit() else random.randint(120, 229)
+        domain_id = int(configured) if configured.isdigit() else random.randint(200, 232)
     context = Context()
-    rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    previous = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
+    try:
+        rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    finally:
+        if previous is None:
+            os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+        else:
+            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = previous
     executor = SingleThreadedExecutor(context=context)
     try:
         yield context, executor
