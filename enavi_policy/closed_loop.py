@@ -375,6 +375,7 @@ class _PipelineGate:
         """Messages given up on, per kind."""
         self.answer_timeouts = 0
         """Frames the world went on without the policy's answer."""
+        self._given_up_answers = 0
         self._waiting_since: float | None = None
 
     def arm(self, executor: Any, clock_node: Any) -> None:
@@ -435,8 +436,9 @@ class _PipelineGate:
             + counters["observations_rejected"]
             + counters["inference_errors"]
             + counters["observations_skipped_busy"]
+            + counters["inferences_superseded"]
         )
-        return int(counters["observations_received"] - done)
+        return int(counters["observations_received"] - done - self._given_up_answers)
 
     def idle(self) -> bool:
         """The sync node has taken everything the world published; the policy answered it all."""
@@ -462,6 +464,7 @@ class _PipelineGate:
             return False
         if waited_s > _GATE_TIMEOUT_S:
             self.answer_timeouts += 1
+            self._given_up_answers += max(self._unanswered(), 0)
             self._waiting_since = None
             return True
         return False

@@ -193,6 +193,8 @@ class _InferenceWorker:
         self._condition = threading.Condition()
         self._pending: _Observation | None = None
         self._result: _Inference | None = None
+        self.superseded = 0
+        """Finished inferences replaced by a newer one before the executor took them."""
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name="enavi-policy-inference", daemon=True)
         self._thread.start()
@@ -240,6 +242,8 @@ class _InferenceWorker:
             with self._condition:
                 if self._stopping:
                     return
+                if self._result is not None:
+                    self.superseded += 1
                 self._result = _Inference(
                     action, error, job.observation_time_s, job.stamp_ns, elapsed_s, job.received_wall_s
                 )
@@ -314,6 +318,7 @@ class PolicyNode(Node):
                 "observations_received",
                 "observations_rejected",
                 "observations_skipped_busy",
+                "inferences_superseded",
                 "inferences",
                 "inference_errors",
                 "commands_published",
@@ -400,6 +405,7 @@ class PolicyNode(Node):
         return array
 
     def _on_inference(self) -> None:
+        self.counters["inferences_superseded"] = self._worker.superseded
         result = self._worker.take_result()
         if result is None:
             return
@@ -505,6 +511,7 @@ class PolicyNode(Node):
             samples.clear()
         for key in self.counters:
             self.counters[key] = 0
+        self._worker.superseded = 0
 
     def _publish_diagnostics(self) -> None:
         mode = self._mode

@@ -530,6 +530,7 @@ class BagPlayer:
                 + counters["observations_rejected"]
                 + counters["inference_errors"]
                 + counters["observations_skipped_busy"]
+                + counters["inferences_superseded"]
             )
             return bool(received >= sync_node.published and done >= received)
 
