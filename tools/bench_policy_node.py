@@ -287,7 +287,7 @@ def main() -> int:
 def _print_table(results: dict[str, Any]) -> None:
     load = " / ".join(f"{x:.1f}" for x in results["load_average"])
     print(f"load average before: {load} (1, 5, 15 min)")
-    print("ONNX Runtime alone, fusion stand-in, one call every 20 ms (ms):")
+    print(f"ONNX Runtime alone, {results.get('model', 'fusion stand-in')}, one call every 20 ms (ms):")
     for name, runs in results["direct_fusion_ms"].items():
         for i, d in enumerate(runs, 1):
             figures = "  ".join(f"{key} {d[key]:.2f}" for key in ("p50", "p90", "p99", "max"))
