@@ -114,16 +114,34 @@ def _faults(args: argparse.Namespace) -> FaultSpec | None:
     )
 
 
-@command("enavi-sim")
-def main(argv: list[str] | None = None) -> int:
-    """Run ``enavi-sim`` (see the module docstring); returns the exit status."""
-    args = _parser().parse_args(argv)
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Refuse storage, thread and seed values that no preset could fix, before any work."""
     if args.storage not in STORAGES:
         msg = f"unknown storage {args.storage!r} (storages: {', '.join(STORAGES)})"
         raise SimError(msg)
     if args.threads < 1:
         msg = f"--threads must be at least 1, got {args.threads}"
         raise SimError(msg)
+    if args.seed < 0:
+        msg = f"--seed must not be negative, got {args.seed}"
+        raise SimError(msg)
+
+
+def _check_output(out: Path, *, overwrite: bool) -> None:
+    """Refuse an output that is a file, or a non-empty folder without ``--overwrite``."""
+    if out.exists() and not out.is_dir():
+        msg = f"{out} exists and is not a folder"
+        raise SimError(msg)
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        msg = f"{out} exists and is not empty (use --overwrite to replace its episodes)"
+        raise SimError(msg)
+
+
+@command("enavi-sim")
+def main(argv: list[str] | None = None) -> int:
+    """Run ``enavi-sim`` (see the module docstring); returns the exit status."""
+    args = _parser().parse_args(argv)
+    _check_arguments(args)
     config = _config(args)
     specs = preset(
         args.preset,
@@ -138,14 +156,13 @@ def main(argv: list[str] | None = None) -> int:
         faults=_faults(args),
     )
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        msg = f"{out} exists and is not a folder"
-        raise SimError(msg)
-    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
-        msg = f"{out} exists and is not empty (use --overwrite to replace its episodes)"
-        raise SimError(msg)
+    _check_output(out, overwrite=args.overwrite)
     set_threads(args.threads)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        msg = f"cannot create {out}: {error.strerror or error}"
+        raise SimError(msg) from None
     total_s = sum(spec.duration_s for spec in specs)
     results: list[EpisodeResult] = []
     started = time.perf_counter()
@@ -160,14 +177,18 @@ def main(argv: list[str] | None = None) -> int:
                 progress.n = round(base + t_s, 2)
                 progress.refresh()
 
-            result = write_episode(
-                config,
-                spec,
-                out / spec.name,
-                storage=args.storage,
-                overwrite=args.overwrite,
-                on_period=advance,
-            )
+            try:
+                result = write_episode(
+                    config,
+                    spec,
+                    out / spec.name,
+                    storage=args.storage,
+                    overwrite=args.overwrite,
+                    on_period=advance,
+                )
+            except OSError as error:  # disk full, folder removed under us: nothing half-written stays
+                msg = f"writing {out / spec.name}: {error.strerror or error}"
+                raise SimError(msg) from None
             done_s += spec.duration_s
             results.append(result)
     finally:

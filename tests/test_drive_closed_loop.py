@@ -103,7 +103,10 @@ def test_enavi_closed_loop_refuses_bad_input_in_one_line(
     not_gains.write_text('{"kp_omega": 1}')
     cases = [
         (["--model", str(tmp_path / "missing.onnx")], "missing.onnx: no such file"),
-        (["--model", str(model), "--light", "dusk"], "lighting='dusk' is not one of normal, low"),
+        (
+            ["--model", str(model), "--light", "dusk"],
+            "parameter lighting = 'dusk': must be one of normal, low",
+        ),
         (["--model", str(model), "--json", str(existing)], "exists already"),
         (["--baseline", str(not_gains)], "no detector+PID gains in it"),
         (["--model", str(model), "--params", str(tmp_path / "none.yaml")], "none.yaml: no such file"),
