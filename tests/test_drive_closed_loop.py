@@ -89,7 +89,10 @@ def test_enavi_closed_loop_drives_with_the_baseline_and_writes_json(
         "duration_s": 1.0,
         "seed": 3,
     }
-    assert result["metrics"]["finished"] and result["answered"] == result["frames"] >= 25
+    # HOG is slow: when a step releases two frames at once, the first answer may be overtaken
+    # by the second before the executor takes it (counted as superseded, not answered).
+    assert result["metrics"]["finished"] and result["frames"] >= 25
+    assert result["frames"] - 2 <= result["answered"] <= result["frames"]
     assert f"travelled {result['metrics']['travelled_m']:.2f} m" in printed
 
 
