@@ -22,11 +22,12 @@ publishes, logs and writes the metrics so far with ``finished: false``.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import heapq
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -195,6 +196,8 @@ class SimNode(Node):
         exit_when_finished: shut the node's context down :data:`_LINGER_S` (wall) after the
             episode's final metrics went out, which ends :func:`enavi_sync.node_support.run_node`
             (the console script); in-process users leave it false and watch :attr:`finished`.
+        step_gate: in-process lock-step (enavi-closed-loop): the world steps to the next frame only
+            while this returns true (e.g. once the nodes under test have answered the last one).
         **kwargs: passed to ``rclpy.node.Node`` (``context``, ``cli_args``, ``namespace``).
 
     Raises:
@@ -207,6 +210,7 @@ class SimNode(Node):
         *,
         parameter_overrides: Mapping[str, Any] | Sequence[Parameter] | None = None,
         exit_when_finished: bool = False,
+        step_gate: Callable[[], bool] | None = None,
         **kwargs: Any,
     ) -> None:
         if isinstance(parameter_overrides, Mapping):
@@ -216,6 +220,9 @@ class SimNode(Node):
         super().__init__(node_name, parameter_overrides=overrides, **kwargs)
         self.config = declare_config(self, SimNodeConfig, SimError)
         self._exit_when_finished = exit_when_finished
+        self._step_gate = step_gate
+        self.published: collections.Counter[str] = collections.Counter()
+        """Messages published so far per topic role (events, image, camera_info, odom)."""
         self._finished_wall_s: float | None = None
         set_threads(self.config.threads)
         self.world = World(self.config.world(), self.config.episode(), external_driver=True)
@@ -272,6 +279,8 @@ class SimNode(Node):
             ):
                 self._finished_wall_s = None
                 self.context.try_shutdown()
+            return
+        if self._step_gate is not None and not self._step_gate():
             return
         config = self.config
         if config.wait_for_command_s > 0 and self._commands_seen == self._commands_at_frame:
@@ -373,6 +382,7 @@ class SimNode(Node):
         while self._outbox and (now_ns is None or self._outbox[0][0] <= now_ns):
             _, _, key, data = heapq.heappop(self._outbox)
             self._topic_publishers[key].publish(data)
+            self.published[key] += 1
 
     def _publish_metrics(self, *, finished: bool) -> None:
         now_ns = self.world.clocks.host_ns(self.world.time_s)
