@@ -6,13 +6,15 @@ PY := $(VENV)/bin/python
 # Tests run with a clean ROS environment: nothing inherited from another ROS-wheels venv.
 TEST_ENV := env -u _ROS_WHEELS_BOOTSTRAP_COMPLETE -u AMENT_PREFIX_PATH
 
-.PHONY: help setup test test-fast lint clean
+.PHONY: help setup test test-fast lint clean demo demo-quick
 
 help:
 	@echo "make setup      create $(VENV) and install eNavi with its ROS interfaces (EXTRAS=$(EXTRAS))"
 	@echo "make test       run the whole test suite"
 	@echo "make test-fast  run the tests not marked slow"
 	@echo "make lint       ruff and mypy"
+	@echo "make demo       the whole pipeline on the synthetic world into ./enavi-demo (DEMO_ARGS=...)"
+	@echo "make demo-quick the same, small (enavi-demo --quick --out enavi-demo-quick)"
 	@echo "make clean      remove build outputs (keeps $(VENV))"
 
 setup:
@@ -31,6 +33,13 @@ lint: $(VENV)/.enavi-setup-complete
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 	$(PY) -m mypy
+
+# make setup returns at once when nothing changed, so the demo always runs on a complete install.
+demo: setup
+	@$(TEST_ENV) $(VENV)/bin/enavi-demo $(DEMO_ARGS)
+
+demo-quick: setup
+	@$(TEST_ENV) $(VENV)/bin/enavi-demo --quick --out enavi-demo-quick $(DEMO_ARGS)
 
 clean:
 	rm -rf build dist .pytest_cache .mypy_cache .ruff_cache
