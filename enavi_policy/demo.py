@@ -45,6 +45,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -216,20 +217,10 @@ def _ros_environment() -> dict[str, str]:
     return environment
 
 
-def _script(name: str) -> str:
-    """The console script ``name`` next to this interpreter, or on PATH."""
-    candidate = Path(sys.executable).parent / name
-    if candidate.is_file():
-        return str(candidate)
-    found = shutil.which(name)
-    if found is None:
-        msg = f"{name} is not installed (it comes with the drive work; reinstall with make setup)"
-        raise DemoError(msg)
-    return found
+def call_process(prog: str, module: str, argv: Sequence[str], log: Path) -> None:
+    """Run command ``prog`` (``python -m module``) as a child process, its stdout into ``log``.
 
-
-def call_process(prog: str, argv: Sequence[str], log: Path) -> None:
-    """Run console script ``prog`` as a child process (ROS nodes inside), its stdout into ``log``.
+    The ROS stages run this way: their nodes get a process (and rclpy) of their own.
 
     Ctrl-C reaches the child too (same process group); the demo waits for it to end and stops.
 
@@ -237,7 +228,7 @@ def call_process(prog: str, argv: Sequence[str], log: Path) -> None:
         EnaviError: the child's last line on stderr when it failed, with its exit status.
     """
     log.parent.mkdir(parents=True, exist_ok=True)
-    command_line = [_script(prog), *argv]
+    command_line = [sys.executable, "-m", module, *argv]
     with log.open("a", encoding="utf-8") as stream:
         stream.write(f"$ {' '.join(command_line)}\n")
         stream.flush()
@@ -414,32 +405,99 @@ def _export(folder: Path) -> str:
 
 def _replay(folder: Path) -> str:
     test = _first_test_episode(folder)
-    bag = folder / BAGS_TRAIN / test
     result = folder / REPLAY / "replay.json"
     with atomic_output(folder / REPLAY, directory=True) as temporary:
-        argv = [str(bag), "--model", str(folder / MODELS / "fusion.onnx")]
+        argv = [str(folder / BAGS_TRAIN / test), "--model", str(folder / MODELS / "fusion.onnx")]
         argv += ["--params", str(folder / CALIBRATION / "sync.yaml"), "--json", str(temporary / result.name)]
-        call_process("enavi-replay", argv, folder / LOGS / "replay.log")
-    return _json_summary(result)
+        call_process("enavi-replay", "enavi_policy.replay", argv, folder / LOGS / "replay.log")
+        _plot_replay(temporary / result.name, temporary / "replay.png")
+    document = json.loads(result.read_text(encoding="utf-8"))
+    latency = document["latency_ms"]["observation_to_twist"]
+    return (
+        f"{test}: {document['answered']}/{document['observations']} observations answered, MAE total "
+        f"{_number(document['model_mae']['total'])} (model), {_number(document['commanded_mae']['total'])} "
+        f"(Twist sent); observation->Twist p50 {_number(latency['p50'])} ms, p99 {_number(latency['p99'])} ms"
+    )
+
+
+def _plot_replay(result: Path, png: Path) -> None:
+    """Expert, model output and Twist sent over time, from enavi-replay's per-frame record."""
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    document = json.loads(result.read_text(encoding="utf-8"))
+    frames = document["frames"]
+    if not frames:
+        msg = f"{result}: the replay answered no observation"
+        raise DemoError(msg)
+    keys = {"expert": "expert", "model output": "model", "Twist sent": "twist"}
+    t0 = frames[0]["stamp_ns"]
+    t_s = np.array([(f["stamp_ns"] - t0) / 1e9 for f in frames])
+    figure = Figure(figsize=(9, 5), dpi=110)
+    for row, (unit, column) in enumerate((("v (m/s)", 0), ("ω (rad/s)", 1)), 1):
+        axis = figure.add_subplot(2, 1, row)
+        for label, key in keys.items():
+            values = np.array([np.nan if f[key] is None else f[key][column] for f in frames], dtype=float)
+            axis.plot(t_s, values, label=label, linewidth=1.6 if key == "expert" else 1.0)
+        axis.set_ylabel(unit)
+        axis.grid(alpha=0.3)
+    figure.axes[0].set_title(f"enavi-replay: {Path(document['bag']).name} through the sync and policy nodes")
+    figure.axes[0].legend(fontsize=7)
+    figure.axes[1].set_xlabel("time (s)")
+    figure.tight_layout()
+    figure.savefig(png)
+
+
+CLOSED_LOOP_DRIVERS = {"ENP-Fusion": "fusion.json", "expert (reference)": "expert.json"}
+"""The closed-loop runs: the exported policy, and the simulated teleoperator on the same episode."""
 
 
 def _closed_loop(folder: Path, plan: DemoPlan) -> str:
-    result = folder / CLOSED_LOOP / "closed_loop.json"
+    episode = ["--map", "office_a", "--path", plan.train_paths[-1], "--subject", "S1", "--light", "normal"]
+    episode += ["--duration-s", str(plan.closed_loop_duration_s), "--seed", "11"]
+    log = folder / LOGS / "closed_loop.log"
     with atomic_output(folder / CLOSED_LOOP, directory=True) as temporary:
-        argv = ["--model", str(folder / MODELS / "fusion.onnx"), "--map", "office_a", "--path", "P1"]
-        argv += ["--params", str(folder / CALIBRATION / "sync.yaml")]
-        argv += ["--duration-s", str(plan.closed_loop_duration_s), "--json", str(temporary / result.name)]
-        call_process("enavi-closed-loop", argv, folder / LOGS / "closed_loop.log")
-    return _json_summary(result)
+        policy = [
+            "--model",
+            str(folder / MODELS / "fusion.onnx"),
+            "--params",
+            str(folder / CALIBRATION / "sync.yaml"),
+        ]
+        for driver, name in zip(CLOSED_LOOP_DRIVERS.values(), (policy, ["--expert"]), strict=True):
+            argv = [*name, *episode, "--json", str(temporary / driver)]
+            call_process("enavi-closed-loop", "enavi_policy.closed_loop", argv, log)
+    rows = [
+        f"{label}: in view {_number(m['person_in_view_fraction'])}, "
+        f"progress {_number(m['path_progress_fraction'])}"
+        for label, m in _closed_loop_metrics(folder).items()
+    ]
+    return "; ".join(rows)
 
 
-def _json_summary(path: Path) -> str:
-    document = json.loads(path.read_text(encoding="utf-8"))
-    scalars = {
-        k: v for k, v in document.items() if isinstance(v, int | float | str) and not isinstance(v, bool)
-    }
-    shown = list(scalars.items())[:6]
-    return ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in shown)
+def _closed_loop_metrics(folder: Path) -> dict[str, dict[str, Any]]:
+    metrics = {}
+    for label, name in CLOSED_LOOP_DRIVERS.items():
+        document = json.loads((folder / CLOSED_LOOP / name).read_text(encoding="utf-8"))
+        metrics[label] = document["metrics"]
+    return metrics
+
+
+def _closed_loop_table(folder: Path) -> list[str]:
+    lines = [
+        "| driver | person in view | mean distance m | distance error m | losses | collisions | travelled m "
+        "| path progress |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, m in _closed_loop_metrics(folder).items():
+        lines.append(
+            f"| {label} | {_number(m['person_in_view_fraction'])} | {_number(m['mean_distance_m'])} | "
+            f"{_number(m['mean_distance_error_m'])} | {m['losses']} | {m['collisions']} | "
+            f"{_number(m['travelled_m'])} | {_number(m['path_progress_fraction'])} |"
+        )
+    return lines
+
+
+def _number(value: Any) -> str:
+    return "n/a" if value is None else f"{float(value):.3g}"
 
 
 def _first_test_episode(folder: Path) -> str:
@@ -470,9 +528,7 @@ def _report(folder: Path, settings: DemoSettings, timings: Callable[[], list[Sta
         for source in sorted((folder / EVALUATION / "plots").glob("*.png")):
             shutil.copy2(source, temporary / "plots" / source.name)
         _plot_paths(folder, [test, low], temporary / "plots" / "paths.png")
-        closed = folder / CLOSED_LOOP
-        for source in sorted(closed.glob("*.png")) if closed.is_dir() else []:
-            shutil.copy2(source, temporary / "plots" / f"closed_loop_{source.name}")
+        shutil.copy2(folder / REPLAY / "replay.png", temporary / "plots" / "replay.png")
         text = _report_markdown(folder, settings, timings(), test, low)
         (temporary / "README.md").write_text(text, encoding="utf-8")
     return f"{REPORT}/README.md, {len(list((folder / REPORT / 'plots').glob('*.png')))} plots, 2 previews"
@@ -535,13 +591,40 @@ def _report_markdown(
             f"| {title} | {summary['epochs_run']} | {summary['best_epoch']} | "
             f"{summary['best_val_mae_total']:.4f} | {summary['wall_time_s']:.0f} |"
         )
-    lines += ["", "## Replay and closed loop", ""]
-    for name, path in (
-        ("replay", folder / REPLAY / "replay.json"),
-        ("closed loop", folder / CLOSED_LOOP / "closed_loop.json"),
+    replay = json.loads((folder / REPLAY / "replay.json").read_text(encoding="utf-8"))
+    latency = replay["latency_ms"]["observation_to_twist"]
+    lines += [
+        "",
+        "## Replay through the nodes",
+        "",
+        f"`enavi-replay` played `{Path(replay['bag']).name}` through enavi-sync-node and enavi-policy-node "
+        f"(ENP-Fusion, ONNX): {replay['answered']} of {replay['observations']} observations answered, "
+        f"{replay['twists']} Twists.",
+        "",
+        "| | linear MAE m/s | angular MAE rad/s | total MAE |",
+        "|---|---|---|---|",
+    ]
+    for label, key in (
+        ("model output", "model_mae"),
+        ("Twist sent (clamped, rate-limited)", "commanded_mae"),
     ):
-        if path.is_file():
-            lines += [f"**{name}**: " + _json_summary(path), ""]
+        values = replay[key]
+        lines.append(
+            f"| {label} | {_number(values['linear_mps'])} | {_number(values['angular_rps'])} | "
+            f"{_number(values['total'])} |"
+        )
+    lines += [
+        "",
+        f"observation->Twist (wall clock, ms): p50 {_number(latency['p50'])}, p90 {_number(latency['p90'])}, "
+        f"p99 {_number(latency['p99'])}, max {_number(latency['max'])}.",
+        "",
+        "![replay](plots/replay.png)",
+        "",
+        f"## Closed loop ({plan.closed_loop_duration_s:g} simulated seconds, `enavi-closed-loop`)",
+        "",
+        *_closed_loop_table(folder),
+        "",
+    ]
     lines += [
         "## Pictures",
         "",
