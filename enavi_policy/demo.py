@@ -334,6 +334,8 @@ def _train(modality: str, settings: DemoSettings) -> Callable[[Path], str]:
 
         plan = settings.plan
         out = folder / RUNS / modality
+        temporary = out.parent / f".{out.name}.partial"  # enavi-train makes --out itself
+        shutil.rmtree(temporary, ignore_errors=True)
         argv = [
             "--data",
             str(folder / DATASET),
@@ -342,7 +344,7 @@ def _train(modality: str, settings: DemoSettings) -> Callable[[Path], str]:
             "--modality",
             modality,
             "--out",
-            str(out),
+            str(temporary),
             "--rgb-weights",
             settings.rgb_weights,
             "--epochs",
@@ -360,7 +362,12 @@ def _train(modality: str, settings: DemoSettings) -> Callable[[Path], str]:
         ]
         if settings.progress:
             argv.append("--progress")
-        call("enavi-train", train_main, argv, folder / LOGS / f"train-{modality}.log")
+        try:
+            call("enavi-train", train_main, argv, folder / LOGS / f"train-{modality}.log")
+        except BaseException:
+            shutil.rmtree(temporary, ignore_errors=True)
+            raise
+        temporary.rename(out)  # only a finished run appears under its name
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
         return (
             f"{MODALITY_TITLES[modality]}: {summary['epochs_run']} epochs, best validation MAE "

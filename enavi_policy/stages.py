@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import resource
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -64,12 +65,15 @@ class StageOutcome:
         skipped: finished in an earlier run (its recorded summary and duration are reported).
         seconds: the stage's wall time (from the marker when skipped).
         summary: the stage's one-line summary.
+        cpu_seconds: CPU time (user + system) of this process and its children during the stage:
+            what the stage costs whatever else the machine is doing (None: not recorded).
     """
 
     name: str
     skipped: bool
     seconds: float
     summary: str
+    cpu_seconds: float | None = None
 
 
 def _marker(folder: Path, stage: Stage) -> Path:
@@ -152,6 +156,7 @@ def run_stages(
         for output in stage.outputs:
             _remove(folder / output)
         started = time.perf_counter()
+        cpu_started = _cpu_seconds()
         try:
             summary = stage.run(folder)
         except EnaviError as error:
@@ -161,17 +166,19 @@ def run_stages(
             msg = f"stage {stage.name} failed: it did not write {', '.join(missing)}"
             raise StageError(msg)
         seconds = time.perf_counter() - started
+        cpu = _cpu_seconds() - cpu_started
         record = {
             "stage": stage.name,
             "fingerprint": fingerprint,
             "finished_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "seconds": round(seconds, 2),
+            "cpu_seconds": round(cpu, 2),
             "summary": summary,
         }
         with atomic_output(_marker(folder, stage), overwrite=True) as temporary:
             temporary.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
         echo(f"{prefix}: done in {_duration(seconds)}: {summary}")
-        _note(outcomes, StageOutcome(stage.name, skipped=False, seconds=seconds, summary=summary), on_outcome)
+        _note(outcomes, StageOutcome(stage.name, False, seconds, summary, cpu), on_outcome)
     return outcomes
 
 
@@ -181,6 +188,12 @@ def _note(
     outcomes.append(outcome)
     if on_outcome is not None:
         on_outcome(outcome)
+
+
+def _cpu_seconds() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def _duration(seconds: float) -> str:
