@@ -154,6 +154,8 @@ def _value_text(value: Any) -> str:
 
 
 def _range_text(descriptor: Any) -> str:
+    if descriptor.additional_constraints:
+        return str(descriptor.additional_constraints)
     for ranges in (descriptor.floating_point_range, descriptor.integer_range):
         if ranges:
             r = ranges[0]
@@ -190,7 +192,7 @@ def node_section(spec: NodeSpec, scratch: Path) -> str:
         lines += [
             f"| {kind} | `{name}` | `{kind_type}` | {qos} |" for kind, name, kind_type, qos in sorted(rows)
         ]
-        lines += ["", "| parameter | default | range | read-only | description |", "|---|---|---|---|---|"]
+        lines += ["", "| parameter | default | allowed | read-only | description |", "|---|---|---|---|---|"]
         names = declared_parameters(node)
         descriptors = node.describe_parameters(names)
         overridden = set(spec.overrides(scratch)[1::2])
@@ -203,7 +205,7 @@ def node_section(spec: NodeSpec, scratch: Path) -> str:
             if any(o.startswith(f"{name}:=") for o in overridden):  # set by this tool to start the node
                 value = _value_text(file_values[name]) if name in file_values else "(set per run)"
             lines.append(
-                f"| `{name}` | {value} | {_range_text(descriptor)} | "
+                f"| `{name}` | {value} | {_cell(_range_text(descriptor))} | "
                 f"{'yes' if descriptor.read_only else 'no'} | {_cell(descriptor.description)} |"
             )
     return "\n".join(lines) + "\n"
