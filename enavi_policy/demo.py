@@ -507,22 +507,30 @@ def _number(value: Any) -> str:
     return "n/a" if value is None else f"{float(value):.3g}"
 
 
-def _first_test_episode(folder: Path) -> str:
+def _test_episodes(folder: Path, lighting: str) -> list[str]:
+    """The training map's held-out test episodes under ``lighting`` (their bags are in bags/train_map)."""
     manifest = json.loads((folder / DATASET / "manifest.json").read_text(encoding="utf-8"))
-    names = [e["name"] for e in manifest["episodes"] if e["role"] == "test" and e["lighting"] == "normal"]
+    return sorted(
+        e["name"]
+        for e in manifest["episodes"]
+        if e["role"] == "test" and e["lighting"] == lighting and e["map"] == manifest["train_map"]
+    )
+
+
+def _first_test_episode(folder: Path) -> str:
+    names = _test_episodes(folder, "normal")
     if not names:
-        msg = f"{folder / DATASET}: no normal-light test episode"
+        msg = f"{folder / DATASET}: no normal-light test episode on the training map"
         raise DemoError(msg)
-    return str(sorted(names)[0])
+    return names[0]
 
 
 def _report(folder: Path, settings: DemoSettings, timings: Callable[[], list[StageOutcome]]) -> str:
     from enavi_sync.dataset_cli import main as dataset_main  # noqa: PLC0415
 
     test = _first_test_episode(folder)
-    manifest = json.loads((folder / DATASET / "manifest.json").read_text(encoding="utf-8"))
-    low_names = [e["name"] for e in manifest["episodes"] if e["role"] == "test" and e["lighting"] == "low"]
-    low = sorted(low_names)[0] if low_names else test
+    low_names = _test_episodes(folder, "low")
+    low = low_names[0] if low_names else test
     with atomic_output(folder / REPORT, directory=True) as temporary:
         (temporary / "plots").mkdir()
         for name, png in ((test, "preview_normal.png"), (low, "preview_low.png")):
