@@ -294,7 +294,9 @@ def _calibrate(folder: Path, plan: DemoPlan) -> str:
             "output_height": plan.output_height,
             "homography_file": str(final),
         }
-        (temporary / "sync.yaml").write_text(yaml.safe_dump(sync, sort_keys=False), encoding="utf-8")
+        # A ROS parameter file: enavi-convert reads it, and so do the sync nodes of the ROS stages.
+        document = {"/**": {"ros__parameters": sync}}
+        (temporary / "sync.yaml").write_text(yaml.safe_dump(document, sort_keys=False), encoding="utf-8")
     calibration = yaml.safe_load((folder / CALIBRATION / "homography.yaml").read_text(encoding="utf-8"))
     lines = (folder / LOGS / "calibrate.log").read_text(encoding="utf-8").splitlines()
     truth = [line.split("RMS ")[-1] for line in lines if "true homography" in line]
