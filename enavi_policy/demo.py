@@ -661,13 +661,18 @@ def _report_markdown(
         "",
         "## Stages",
         "",
-        "| stage | wall s | result |",
-        "|---|---|---|",
+        "| stage | wall s | CPU s | result |",
+        "|---|---|---|---|",
     ]
     lines += [
-        f"| {o.name} | {o.seconds:.1f}{' (earlier run)' if o.skipped else ''} | {o.summary} |"
+        f"| {o.name} | {o.seconds:.1f}{' (earlier run)' if o.skipped else ''} | {_number(o.cpu_seconds)} | "
+        f"{o.summary} |"
         for o in outcomes
     ]
+    cpu = [o.cpu_seconds for o in outcomes if o.cpu_seconds is not None]
+    lines.append(
+        f"| total (without this stage) | {sum(o.seconds for o in outcomes):.1f} | {sum(cpu):.1f} | |"
+    )
     load = os.getloadavg()
     lines += [
         "",
