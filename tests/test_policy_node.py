@@ -171,7 +171,14 @@ def test_observations_become_the_models_twists(
         return [m for _, m in twists.messages if m.linear.x != 0.0]
 
     assert spin(lambda: policy.counters["inferences"] >= 15 and len(driving()) >= 15)
-    for message in driving():
+    # The first action after the start-up zeros is ramped in by the acceleration limit (100 m/s^2
+    # here, the parameter's maximum: an action a few ms after a zero is only partly there);
+    # every later one is exactly the model's output.
+    messages = driving()
+    for message in messages[:2]:
+        assert 0.0 < message.linear.x / float(EXPECTED[0]) <= 1.0 + 1e-5
+        assert 0.0 < message.angular.z / float(EXPECTED[1]) <= 1.0 + 1e-5
+    for message in messages[2:]:
         assert message.linear.x == pytest.approx(float(EXPECTED[0]), abs=1e-5)
         assert message.angular.z == pytest.approx(float(EXPECTED[1]), abs=1e-5)
     stats = policy.statistics()
