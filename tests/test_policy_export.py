@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -85,6 +87,46 @@ def test_onnx_export_matches_load_policy_on_real_rows(
             rgb[i] if "rgb" in expected else None, events[i] if "events" in expected else None
         )
         np.testing.assert_allclose(action[0], reference, rtol=0, atol=1e-4)
+
+
+_TORCHLESS_RUNNER = """
+import json, sys
+sys.modules["torch"] = None  # any import of torch now fails
+import numpy as np
+import enavi_policy.policy_node  # the node module loads without torch
+from enavi_policy.policy_runner import load_runner
+runner = load_runner(sys.argv[1], backend="auto", threads=1)
+rows = np.load(sys.argv[2])
+actions = [runner.predict(rgb, events).tolist() for rgb, events in zip(rows["rgb"], rows["events"])]
+print(json.dumps({"modality": runner.modality, "actions": actions, "torch": "torch" in sys.modules
+    and sys.modules["torch"] is not None}))
+"""
+
+
+@pytest.mark.slow
+def test_an_exported_policy_runs_where_torch_cannot_be_imported(
+    tmp_path: Path, rows: tuple[np.ndarray, np.ndarray]
+) -> None:
+    checkpoint = _checkpoint(tmp_path / "ckpt", "fusion")
+    out = tmp_path / "fusion.onnx"
+    assert main(["--checkpoint", str(checkpoint), "--format", "onnx", "--out", str(out)]) == 0
+    rgb, events = rows
+    np.savez(tmp_path / "rows.npz", rgb=rgb, events=events)
+    script = tmp_path / "torchless.py"
+    script.write_text(_TORCHLESS_RUNNER)
+    done = subprocess.run(
+        [sys.executable, str(script), str(out), str(tmp_path / "rows.npz")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["modality"] == "fusion" and result["torch"] is False
+    policy = load_policy(checkpoint)
+    expected = np.stack([policy.predict(rgb[i], events[i]) for i in range(len(rgb))])
+    np.testing.assert_allclose(np.asarray(result["actions"]), expected, rtol=0, atol=1e-4)
 
 
 def test_torchscript_export_round_trips(tmp_path: Path, rows: tuple[np.ndarray, np.ndarray]) -> None:
