@@ -14,6 +14,7 @@ import onnxruntime
 import pytest
 import torch
 
+from enavi_policy import export as export_module
 from enavi_policy.bench import main as bench_main
 from enavi_policy.checkpoint import checkpoint_sha256, load_policy, save_checkpoint
 from enavi_policy.configuration import MODALITIES, PolicyConfig
@@ -167,3 +168,16 @@ def test_bench_prints_both_tables(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "| variant | eager | channels_last |" in out and "| event |" in out
     assert "| variant | samples/s (DataLoader) | samples/s (batch in memory) |" in out
+
+
+def test_an_export_outside_the_tolerance_is_refused_and_nothing_is_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    checkpoint = _checkpoint(tmp_path / "ckpt", "event")
+    monkeypatch.setattr(export_module, "TOLERANCE", -1.0)  # no difference can be within it
+    out = tmp_path / "policy.pt"
+    assert main(["--checkpoint", str(checkpoint), "--format", "torchscript", "--out", str(out)]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("enavi-export: TorchScript export differs from torch by ")
+    assert error.endswith("nothing written") and "\n" not in error
+    assert not out.exists() and list(tmp_path.iterdir()) == [tmp_path / "ckpt"]
