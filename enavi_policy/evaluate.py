@@ -17,8 +17,9 @@ what the zero-shot low-light study of Table 3 needs; any other part name of the 
 (``val``, ``test_normal``, ``test_low``, ``test_unseen_maps``, ...) is taken as it is. The
 manifest split is the one the (first) checkpoint was trained on, or ``--manifest-split``.
 
-Every report also has a "constant mean" row: the training split's mean action, predicted for
-every frame, the floor any learned policy must beat.
+Every report also has a "constant mean" row (the training split's mean action, predicted for
+every frame) and a "constant median" row (its per-dimension median: the best constant under the L1
+loss, which a policy that ignores its inputs converges to): the floors a learned policy must beat.
 
 ``REPORT/`` (written atomically, complete or absent):
 
@@ -66,6 +67,7 @@ __all__ = [
     "Method",
     "baseline_method",
     "constant_mean_method",
+    "constant_median_method",
     "evaluate",
     "mae",
     "main",
@@ -153,20 +155,38 @@ def policy_method(policy: LoadedPolicy, *, batch_size: int = 32, label: str | No
     )
 
 
-def constant_mean_method(train: Sequence[EpisodeRef]) -> Method:
-    """The training episodes' mean action, predicted for every frame."""
+def _training_actions(train: Sequence[EpisodeRef], statistic: str) -> npt.NDArray[np.float64]:
     actions = np.concatenate([_read_rows(r.path, ef.ACTION) for r in train]) if train else np.zeros((0, 2))
     actions = actions[np.isfinite(actions).all(axis=1)]
     if not len(actions):
-        msg = "no known training actions to take the mean of"
+        msg = f"no known training actions to take the {statistic} of"
         raise PolicyError(msg)
-    mean = actions.mean(axis=0).astype(np.float32)
+    return np.asarray(actions, dtype=np.float64)
 
+
+def _constant_method(name: str, action: npt.NDArray[np.float32], key: str) -> Method:
     def predict(path: Path) -> npt.NDArray[np.float32]:
         with ef.open_episode(path) as episode:
-            return np.tile(mean, (len(episode), 1))
+            return np.tile(action, (len(episode), 1))
 
-    return Method("Constant mean (train)", "-", predict, {"mean_action": mean.tolist()})
+    return Method(name, "-", predict, {key: action.tolist()})
+
+
+def constant_mean_method(train: Sequence[EpisodeRef]) -> Method:
+    """The training episodes' mean action, predicted for every frame."""
+    mean = _training_actions(train, "mean").mean(axis=0).astype(np.float32)
+    return _constant_method("Constant mean (train)", mean, "mean_action")
+
+
+def constant_median_method(train: Sequence[EpisodeRef]) -> Method:
+    """The training episodes' per-dimension median action, predicted for every frame.
+
+    Under the L1 loss the policies are trained with, the median, not the mean, is the best
+    constant: a policy that has learnt nothing from its images converges to it. So this row is the
+    floor a policy must beat to show that it uses what it sees.
+    """
+    median = np.median(_training_actions(train, "median"), axis=0).astype(np.float32)
+    return _constant_method("Constant median (train)", median, "median_action")
 
 
 def baseline_method(
@@ -513,6 +533,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         )
     methods.append(constant_mean_method(train))
+    methods.append(constant_median_method(train))
     scores, trajectories = evaluate(methods, episodes, progress=progress)
     inputs = {
         "data": str(args.data),

@@ -151,10 +151,11 @@ def test_enavi_eval_writes_table3_per_lighting_with_episode_rows(
     assert capsys.readouterr().out == table
     header = table.splitlines()[0]
     assert "Normal-Light Linear MAE" in header and "Low-Light Total MAE" in header
-    assert [line.split(" | ")[0] for line in table.splitlines()[2:5]] == [
+    assert [line.split(" | ")[0] for line in table.splitlines()[2:6]] == [
         "| ENP-Event",
         "| Oracle + PID",
         "| Constant mean (train)",
+        "| Constant median (train)",
     ]
     episodes = list(csv.DictReader((report / "episodes.csv").open()))
     test_names = {r.name for r in split_episodes(data, "single_normal", "test_normal")}
@@ -178,6 +179,16 @@ def test_enavi_eval_writes_table3_per_lighting_with_episode_rows(
     constant = {r["lighting"]: r for r in summary if r["method"] == "Constant mean (train)"}
     for lighting in ("normal", "low"):
         assert float(oracle[lighting]["total_mae"]) < 0.3 * float(constant[lighting]["total_mae"])
+    train = split_episodes(data, "single_normal", "train")
+    known_rows = []
+    for ref in train:
+        with ef.open_episode(ref.path) as episode:
+            known_rows.append(episode[ef.ACTION][:])
+    known = np.concatenate(known_rows)
+    known = known[np.isfinite(known).all(axis=1)]
+    methods = json.loads((report / "report.json").read_text())["methods"]
+    medians = [m["median_action"] for m in methods if "median_action" in m]
+    np.testing.assert_allclose(medians, [np.median(known, axis=0)], rtol=1e-6)
     plots = sorted(p.name for p in (report / "plots").iterdir())
     assert plots == sorted(f"{n}.png" for n in test_names)
     assert (report / "plots" / plots[0]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
