@@ -115,7 +115,11 @@ class TrainingDivergedError(PolicyError):
 
 @dataclasses.dataclass
 class TrainResult:
-    """What a finished training run reports (also written as ``OUT/summary.json``)."""
+    """What a finished training run reports (also written as ``OUT/summary.json``).
+
+    ``wall_time_s`` covers the whole run: a resumed run adds the time of the sessions before it
+    (up to their last finished epoch) to its own.
+    """
 
     out_dir: str
     checkpoint: str
@@ -308,13 +312,16 @@ class _Run:
             "best_val_mae_angular_rps": math.nan,
             "epochs_since_best": 0,
             "samples_per_s": [],
+            "wall_time_s": 0.0,  # of the finished epochs' sessions, saved with last/
         }
+        self.session_started = time.perf_counter()
         if resume:
             saved, scaler_state = load_training_state(out_dir / "last", self.model, self.optimizer)
             self.state.update(saved)
             if scaler_state:
                 self.scaler.load_state_dict(scaler_state)
             say(f"resuming {out_dir} after epoch {self.state['epoch']}")
+        self.wall_time_before_s = float(self.state.get("wall_time_s", 0.0))
         if not resume or process.rank > 0:
             # Dropout (and augmentation) streams: per process. A resumed rank 0 continues the RNG
             # state saved with the run, so a resumed single-process run repeats an uninterrupted one.
@@ -458,6 +465,7 @@ class _Run:
         else:
             state["epochs_since_best"] += 1
         state["samples_per_s"] = [*state["samples_per_s"], row["samples_per_s"]]
+        state["wall_time_s"] = self.wall_time_before_s + time.perf_counter() - self.session_started
         if log is None:
             return improved
         validation = {"val_mae_linear_mps": v_mae, "val_mae_angular_rps": w_mae, "val_mae_total": total}
@@ -663,7 +671,7 @@ def _train(
         val_rows=run.datasets["val"].counts.summary(),
         rgb_features_cached=run.cached,
         mean_samples_per_s=float(np.mean(rates)) if rates else math.nan,
-        wall_time_s=time.perf_counter() - started,
+        wall_time_s=run.wall_time_before_s + time.perf_counter() - started,
     )
     if process.main:
         with atomic_output(out_dir / SUMMARY_FILE, overwrite=True) as temporary:

@@ -94,6 +94,8 @@ def test_resume_continues_exactly_where_the_run_stopped(data: Path, tmp_path: Pa
     quiet = io.StringIO()
     train_policy(data, tmp_path / "straight", _model(), recipe.replace(max_epochs=3), log=quiet)
     train_policy(data, tmp_path / "resumed", _model(), recipe.replace(max_epochs=2), log=quiet)
+    saved = json.loads((tmp_path / "resumed" / "last" / "trainer_state.json").read_text())
+    first_session_s = saved["trainer"]["wall_time_s"]
     result = train_policy(
         data,
         tmp_path / "resumed",
@@ -104,6 +106,7 @@ def test_resume_continues_exactly_where_the_run_stopped(data: Path, tmp_path: Pa
         log=quiet,
     )
     assert result.epochs_run == 3
+    assert 0 < first_session_s < result.wall_time_s  # the summary counts both sessions
     straight = load_model(tmp_path / "straight" / "last").state_dict()
     resumed = load_model(tmp_path / "resumed" / "last").state_dict()
     for key, value in straight.items():
