@@ -46,6 +46,7 @@ __all__ = [
     "GT_PERSON_BBOX",
     "GT_PERSON_VISIBLE",
     "GT_PERSON_XY",
+    "MIN_TUNING_FRAMES",
     "Detector",
     "HogDetector",
     "OracleDetector",
@@ -67,6 +68,11 @@ GT_PERSON_XY = f"{ef.GROUND_TRUTH}/person_xy_m"
 """Ground truth: (N, 2) person position in the robot base frame, m."""
 
 DETECTORS = ("hog", "yolo", "oracle")
+
+MIN_TUNING_FRAMES = 30
+"""Fewest training frames with a detection that the gains are fitted to: each controller has three
+gains (and the distance controller a set point chosen on a grid), so a handful of frames would fit
+them to noise, e.g. a detector that fired on 3 of 1,680 frames gave an integral gain of 843."""
 
 BoxArray = npt.NDArray[np.float64]
 
@@ -350,9 +356,12 @@ def tune_pid(
     expert = np.concatenate([a for _, a in episodes]).astype(np.float64)
     known = np.isfinite(expert).all(axis=1)
     visible = np.concatenate([f.visible for f, _ in episodes]) & known
-    if visible.sum() < 3:
+    if visible.sum() < MIN_TUNING_FRAMES:
         found = int(visible.sum())
-        msg = f"only {found} training frames with a detected person and a known action: cannot tune PID"
+        msg = (
+            f"only {found} training frames with a detected person and a known action "
+            f"(at least {MIN_TUNING_FRAMES} are needed): cannot tune PID"
+        )
         raise PolicyError(msg)
     v_max = float(np.abs(expert[known, 0]).max()) * limit_margin
     omega_max = float(np.abs(expert[known, 1]).max()) * limit_margin

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from collections.abc import Iterator
@@ -14,6 +15,7 @@ import pytest
 import torch
 
 from enavi_policy.baseline import (
+    MIN_TUNING_FRAMES,
     HogDetector,
     OracleDetector,
     PidGains,
@@ -83,6 +85,26 @@ def test_oracle_pid_tuned_on_training_episodes_recovers_the_expert(data: Path) -
     linear, angular, scored = mae(pid_actions(pid_features(boxes, t_s, width, height), gains), expert)
     assert scored == len(expert) - len(expert) // 7
     assert linear < 0.02 and angular < 0.02  # the labels' own noise is 0.005
+
+
+def test_too_few_detections_are_not_tuned_on(data: Path) -> None:
+    tuning = []
+    for ref in split_episodes(data, "single_normal", "train"):
+        boxes, t_s, width, height = detect_episode(OracleDetector(), ref.path)
+        with ef.open_episode(ref.path) as episode:
+            tuning.append((pid_features(boxes, t_s, width, height), episode[ef.ACTION][:]))
+    seen = [np.flatnonzero(f.visible & np.isfinite(a).all(axis=1)) for f, a in tuning]
+    assert sum(len(rows) for rows in seen) >= MIN_TUNING_FRAMES
+    per_episode = (MIN_TUNING_FRAMES - 1) // len(seen)  # a detector that fires this often
+    kept = [rows[:per_episode] for rows in seen]
+    assert 3 <= sum(len(rows) for rows in kept) < MIN_TUNING_FRAMES  # enough for 3 gains, not for sense
+    sparse = []
+    for (features, actions), rows in zip(tuning, kept, strict=True):
+        visible = np.zeros_like(features.visible)
+        visible[rows] = True
+        sparse.append((dataclasses.replace(features, visible=visible), actions))
+    with pytest.raises(PolicyError, match=rf"only \d+ training frames .*at least {MIN_TUNING_FRAMES}"):
+        tune_pid(sparse)
 
 
 def test_pid_commands_zero_while_nobody_is_seen() -> None:
