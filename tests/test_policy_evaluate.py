@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from collections.abc import Iterator
@@ -14,6 +15,7 @@ import pytest
 import torch
 
 from enavi_policy.baseline import (
+    MIN_TUNING_FRAMES,
     HogDetector,
     OracleDetector,
     PidGains,
@@ -85,6 +87,26 @@ def test_oracle_pid_tuned_on_training_episodes_recovers_the_expert(data: Path) -
     assert linear < 0.02 and angular < 0.02  # the labels' own noise is 0.005
 
 
+def test_too_few_detections_are_not_tuned_on(data: Path) -> None:
+    tuning = []
+    for ref in split_episodes(data, "single_normal", "train"):
+        boxes, t_s, width, height = detect_episode(OracleDetector(), ref.path)
+        with ef.open_episode(ref.path) as episode:
+            tuning.append((pid_features(boxes, t_s, width, height), episode[ef.ACTION][:]))
+    seen = [np.flatnonzero(f.visible & np.isfinite(a).all(axis=1)) for f, a in tuning]
+    assert sum(len(rows) for rows in seen) >= MIN_TUNING_FRAMES
+    per_episode = (MIN_TUNING_FRAMES - 1) // len(seen)  # a detector that fires this often
+    kept = [rows[:per_episode] for rows in seen]
+    assert 3 <= sum(len(rows) for rows in kept) < MIN_TUNING_FRAMES  # enough for 3 gains, not for sense
+    sparse = []
+    for (features, actions), rows in zip(tuning, kept, strict=True):
+        visible = np.zeros_like(features.visible)
+        visible[rows] = True
+        sparse.append((dataclasses.replace(features, visible=visible), actions))
+    with pytest.raises(PolicyError, match=rf"only \d+ training frames .*at least {MIN_TUNING_FRAMES}"):
+        tune_pid(sparse)
+
+
 def test_pid_commands_zero_while_nobody_is_seen() -> None:
     boxes = np.array([[10, 5, 20, 30], [np.nan] * 4, [12, 5, 22, 30]], dtype=float)
     features = pid_features(boxes, np.array([0.0, 1 / 30, 2 / 30]), 48, 32)
@@ -151,10 +173,11 @@ def test_enavi_eval_writes_table3_per_lighting_with_episode_rows(
     assert capsys.readouterr().out == table
     header = table.splitlines()[0]
     assert "Normal-Light Linear MAE" in header and "Low-Light Total MAE" in header
-    assert [line.split(" | ")[0] for line in table.splitlines()[2:5]] == [
+    assert [line.split(" | ")[0] for line in table.splitlines()[2:6]] == [
         "| ENP-Event",
         "| Oracle + PID",
         "| Constant mean (train)",
+        "| Constant median (train)",
     ]
     episodes = list(csv.DictReader((report / "episodes.csv").open()))
     test_names = {r.name for r in split_episodes(data, "single_normal", "test_normal")}
@@ -178,6 +201,16 @@ def test_enavi_eval_writes_table3_per_lighting_with_episode_rows(
     constant = {r["lighting"]: r for r in summary if r["method"] == "Constant mean (train)"}
     for lighting in ("normal", "low"):
         assert float(oracle[lighting]["total_mae"]) < 0.3 * float(constant[lighting]["total_mae"])
+    train = split_episodes(data, "single_normal", "train")
+    known_rows = []
+    for ref in train:
+        with ef.open_episode(ref.path) as episode:
+            known_rows.append(episode[ef.ACTION][:])
+    known = np.concatenate(known_rows)
+    known = known[np.isfinite(known).all(axis=1)]
+    methods = json.loads((report / "report.json").read_text())["methods"]
+    medians = [m["median_action"] for m in methods if "median_action" in m]
+    np.testing.assert_allclose(medians, [np.median(known, axis=0)], rtol=1e-6)
     plots = sorted(p.name for p in (report / "plots").iterdir())
     assert plots == sorted(f"{n}.png" for n in test_names)
     assert (report / "plots" / plots[0]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,6 +14,7 @@ import onnxruntime
 import pytest
 import torch
 
+from enavi_policy import export as export_module
 from enavi_policy.bench import main as bench_main
 from enavi_policy.checkpoint import checkpoint_sha256, load_policy, save_checkpoint
 from enavi_policy.configuration import MODALITIES, PolicyConfig
@@ -87,6 +90,46 @@ def test_onnx_export_matches_load_policy_on_real_rows(
         np.testing.assert_allclose(action[0], reference, rtol=0, atol=1e-4)
 
 
+_TORCHLESS_RUNNER = """
+import json, sys
+sys.modules["torch"] = None  # any import of torch now fails
+import numpy as np
+import enavi_policy.policy_node  # the node module loads without torch
+from enavi_policy.policy_runner import load_runner
+runner = load_runner(sys.argv[1], backend="auto", threads=1)
+rows = np.load(sys.argv[2])
+actions = [runner.predict(rgb, events).tolist() for rgb, events in zip(rows["rgb"], rows["events"])]
+print(json.dumps({"modality": runner.modality, "actions": actions, "torch": "torch" in sys.modules
+    and sys.modules["torch"] is not None}))
+"""
+
+
+@pytest.mark.slow
+def test_an_exported_policy_runs_where_torch_cannot_be_imported(
+    tmp_path: Path, rows: tuple[np.ndarray, np.ndarray]
+) -> None:
+    checkpoint = _checkpoint(tmp_path / "ckpt", "fusion")
+    out = tmp_path / "fusion.onnx"
+    assert main(["--checkpoint", str(checkpoint), "--format", "onnx", "--out", str(out)]) == 0
+    rgb, events = rows
+    np.savez(tmp_path / "rows.npz", rgb=rgb, events=events)
+    script = tmp_path / "torchless.py"
+    script.write_text(_TORCHLESS_RUNNER)
+    done = subprocess.run(
+        [sys.executable, str(script), str(out), str(tmp_path / "rows.npz")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["modality"] == "fusion" and result["torch"] is False
+    policy = load_policy(checkpoint)
+    expected = np.stack([policy.predict(rgb[i], events[i]) for i in range(len(rgb))])
+    np.testing.assert_allclose(np.asarray(result["actions"]), expected, rtol=0, atol=1e-4)
+
+
 def test_torchscript_export_round_trips(tmp_path: Path, rows: tuple[np.ndarray, np.ndarray]) -> None:
     checkpoint = _checkpoint(tmp_path / "ckpt", "fusion")
     out = tmp_path / "policy.pt"
@@ -125,3 +168,16 @@ def test_bench_prints_both_tables(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "| variant | eager | channels_last |" in out and "| event |" in out
     assert "| variant | samples/s (DataLoader) | samples/s (batch in memory) |" in out
+
+
+def test_an_export_outside_the_tolerance_is_refused_and_nothing_is_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    checkpoint = _checkpoint(tmp_path / "ckpt", "event")
+    monkeypatch.setattr(export_module, "TOLERANCE", -1.0)  # no difference can be within it
+    out = tmp_path / "policy.pt"
+    assert main(["--checkpoint", str(checkpoint), "--format", "torchscript", "--out", str(out)]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("enavi-export: TorchScript export differs from torch by ")
+    assert error.endswith("nothing written") and "\n" not in error
+    assert not out.exists() and list(tmp_path.iterdir()) == [tmp_path / "ckpt"]
