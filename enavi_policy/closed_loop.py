@@ -44,6 +44,8 @@ from typing import Any
 
 from enavi_policy.replay import (
     ReplayError,
+    add_pipeline_arguments,
+    check_pipeline_arguments,
     percentiles_ms,
     policy_parameters,
     private_ros,
@@ -498,11 +500,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--light", default="normal", help="lighting: normal or low (default normal)")
     parser.add_argument("--duration-s", type=float, default=20.0, help="simulated seconds (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    parser.add_argument("--params", type=Path, help="sync parameters file (as enavi-sync-node)")
-    parser.add_argument("--policy-params", type=Path, help="enavi-policy-node parameters file")
-    parser.add_argument("--json", type=Path, help="also write the result as JSON to this file")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
-    parser.add_argument("--domain-id", type=int, help="ROS domain of the private graph (default: random)")
+    add_pipeline_arguments(parser)
     return parser
 
 
@@ -510,12 +508,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Drive one episode; see the module docstring. Returns the exit status."""
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
-    if args.json is not None and args.json.exists() and not args.overwrite:
-        msg = f"{args.json} exists already (use --overwrite to replace it)"
-        raise ReplayError(msg)
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        msg = f"--domain-id {args.domain_id}: must be in 0..232"
-        raise ReplayError(msg)
+    check_pipeline_arguments(args)
     if not 0.2 <= args.duration_s <= 3600:
         msg = f"--duration-s {args.duration_s}: must be in 0.2..3600"
         raise ReplayError(msg)

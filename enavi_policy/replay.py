@@ -55,6 +55,8 @@ __all__ = [
     "REPLAY_COMMAND_TOPIC",
     "BagPlayer",
     "ReplayResult",
+    "add_pipeline_arguments",
+    "check_pipeline_arguments",
     "main",
     "percentiles_ms",
     "private_ros",
@@ -600,12 +602,27 @@ def _parser() -> argparse.ArgumentParser:
         required=True,
         help="exported .onnx file or checkpoint folder",
     )
-    parser.add_argument("--params", type=Path, help="sync parameters (as enavi-convert --params)")
+    add_pipeline_arguments(parser)
+    return parser
+
+
+def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options enavi-replay and enavi-closed-loop share: parameter files, JSON output, domain."""
+    parser.add_argument("--params", type=Path, help="sync parameters file (as enavi-convert --params)")
     parser.add_argument("--policy-params", type=Path, help="enavi-policy-node parameters file")
     parser.add_argument("--json", type=Path, help="also write the result as JSON to this file")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
     parser.add_argument("--domain-id", type=int, help="ROS domain of the private graph (default: random)")
-    return parser
+
+
+def check_pipeline_arguments(args: argparse.Namespace) -> None:
+    """Refuse, in one line, a ``--json`` file that exists without ``--overwrite`` or a bad domain."""
+    if args.json is not None and args.json.exists() and not args.overwrite:
+        msg = f"{args.json} exists already (use --overwrite to replace it)"
+        raise ReplayError(msg)
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        msg = f"--domain-id {args.domain_id}: must be in 0..232"
+        raise ReplayError(msg)
 
 
 def write_json(path: Path, document: dict[str, Any], *, overwrite: bool) -> None:
@@ -618,12 +635,7 @@ def write_json(path: Path, document: dict[str, Any], *, overwrite: bool) -> None
 def main(argv: list[str] | None = None) -> int:
     """Replay one episode; see the module docstring. Returns the exit status."""
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
-    if args.json is not None and args.json.exists() and not args.overwrite:
-        msg = f"{args.json} exists already (use --overwrite to replace it)"
-        raise ReplayError(msg)
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        msg = f"--domain-id {args.domain_id}: must be in 0..232"
-        raise ReplayError(msg)
+    check_pipeline_arguments(args)
     result = replay(
         args.bag, args.model, params=args.params, policy_params=args.policy_params, domain_id=args.domain_id
     )
