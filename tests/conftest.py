@@ -130,3 +130,18 @@ def spin(ros_executor: Any) -> Callable[..., bool]:
         return spin_until(ros_executor, condition, timeout_s)
 
     return _spin
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread() -> Iterator[None]:
+    """One torch thread for a test module (``pytestmark = pytest.mark.usefixtures(...)``).
+
+    On a shared 2-core machine two torch threads spin against the other processes; torch is
+    imported here, not at the top, so that the ROS-only tests do not load it.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

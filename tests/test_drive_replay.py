@@ -5,11 +5,9 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import torch
 
 from enavi_policy.configuration import PolicyConfig, TrainConfig
 from enavi_policy.evaluate import main as eval_main
@@ -19,19 +17,10 @@ from enavi_policy.train import train_policy
 from enavi_sync.convert import main as convert_main
 from enavi_sync.synthetic import EpisodeSpec, write_episode
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("one_torch_thread")]
 
 OUT_WIDTH, OUT_HEIGHT = 48, 32
 SPEC = EpisodeSpec(duration_s=1.2, packet_us=2_000, ground_truth=False, seed=11)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread() -> Iterator[None]:
-    """One torch thread: on a shared 2-core machine two threads spin against other processes."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
