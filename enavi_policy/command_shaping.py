@@ -34,7 +34,7 @@ import math
 
 from enavi_sync.cli import EnaviError
 from enavi_sync.node_support import check_parameters, parameter
-from enavi_teleop.core import slew  # one acceleration limit for the operator and the policy
+from enavi_teleop.core import ZERO, Velocity, slew  # one command type and acceleration limit for both
 
 __all__ = [
     "ZERO",
@@ -56,18 +56,6 @@ _REPEAT_AFTER_PERIODS = 0.9  # a tick repeats the command when nothing went out 
 
 class PolicyCommandError(EnaviError):
     """A refused command-shaping parameter."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Velocity:
-    """A planar velocity command (REP-103: x forward, yaw left-positive)."""
-
-    linear_mps: float = 0.0
-    angular_rps: float = 0.0
-
-
-ZERO = Velocity()
-"""The stop command."""
 
 
 @dataclasses.dataclass(frozen=True)

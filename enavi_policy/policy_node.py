@@ -67,6 +67,7 @@ from enavi_policy.policy_runner import (
 )
 from enavi_sync.cli import command
 from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
+from enavi_teleop.node import velocity_message
 
 __all__ = ["PolicyAnswer", "PolicyNode", "PolicyNodeConfig", "main"]
 
@@ -465,16 +466,9 @@ class PolicyNode(Node):
         return None
 
     def _publish_command(self, velocity: Velocity) -> None:
-        twist = Twist()
-        twist.linear.x = velocity.linear_mps
-        twist.angular.z = velocity.angular_rps
-        if self.node_config.stamped:
-            stamped = TwistStamped(twist=twist)
-            stamped.header.stamp = self.get_clock().now().to_msg()
-            stamped.header.frame_id = self.node_config.frame_id
-            self._command_publisher.publish(stamped)
-        else:
-            self._command_publisher.publish(twist)
+        self._command_publisher.publish(
+            velocity_message(velocity, self.node_config.stamped, self.node_config.frame_id, self.get_clock())
+        )
         self.counters["commands_published"] += 1
         if velocity.linear_mps == 0.0 and velocity.angular_rps == 0.0:
             self.counters["zeros_published"] += 1

@@ -46,7 +46,7 @@ from enavi_sync.node_support import check_parameters, declare_config, parameter,
 from enavi_teleop.core import ButtonAction, ButtonPress, TeleopConfig, TeleopCore, TeleopError, Velocity
 from enavi_teleop.joystick_device import JoystickDevice
 
-__all__ = ["TeleopNode", "TeleopNodeConfig", "main"]
+__all__ = ["TeleopNode", "TeleopNodeConfig", "main", "velocity_message"]
 
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 """Commands: reliable, depth 10 (docs/CONTRACTS.md)."""
@@ -58,6 +58,22 @@ ACTIVE_QOS = QoSProfile(
 )
 """The teleop heartbeat: status QoS, reliable + transient_local."""
 _REOPEN_PERIOD_S = 1.0
+
+
+def velocity_message(velocity: Velocity, stamped: bool, frame_id: str, clock: Clock) -> Twist | TwistStamped:
+    """``velocity`` as the base wants it: a ``Twist``, or a ``TwistStamped`` stamped now in ``frame_id``.
+
+    Shared by every node that drives the base (enavi-teleop, enavi-policy-node).
+    """
+    twist = Twist()
+    twist.linear.x = velocity.linear_mps
+    twist.angular.z = velocity.angular_rps
+    if not stamped:
+        return twist
+    message = TwistStamped(twist=twist)
+    message.header.stamp = clock.now().to_msg()
+    message.header.frame_id = frame_id
+    return message
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,16 +239,9 @@ class TeleopNode(Node):
             self._publish_command(result.command)
 
     def _publish_command(self, velocity: Velocity) -> None:
-        twist = Twist()
-        twist.linear.x = velocity.linear_mps
-        twist.angular.z = velocity.angular_rps
-        if self.node_config.stamped:
-            stamped = TwistStamped(twist=twist)
-            stamped.header.stamp = self.get_clock().now().to_msg()
-            stamped.header.frame_id = self.node_config.frame_id
-            self._command_publisher.publish(stamped)
-        else:
-            self._command_publisher.publish(twist)
+        self._command_publisher.publish(
+            velocity_message(velocity, self.node_config.stamped, self.node_config.frame_id, self.get_clock())
+        )
         self.commands_published += 1
 
     def _carry_out(self, press: ButtonPress) -> None:
