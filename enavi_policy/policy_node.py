@@ -67,12 +67,10 @@ from enavi_policy.policy_runner import (
 )
 from enavi_sync.cli import command
 from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
-from enavi_teleop.node import velocity_message
+from enavi_teleop.node import COMMAND_QOS, velocity_message  # one command QoS for both drivers of the base
 
 __all__ = ["PolicyAnswer", "PolicyNode", "PolicyNodeConfig", "main"]
 
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-"""Commands and diagnostics: reliable, depth 10."""
 TELEOP_STATE_QOS = QoSProfile(
     depth=1,
     reliability=ReliabilityPolicy.RELIABLE,

@@ -46,7 +46,7 @@ from enavi_sync.node_support import check_parameters, declare_config, parameter,
 from enavi_teleop.core import ButtonAction, ButtonPress, TeleopConfig, TeleopCore, TeleopError, Velocity
 from enavi_teleop.joystick_device import JoystickDevice
 
-__all__ = ["TeleopNode", "TeleopNodeConfig", "main", "velocity_message"]
+__all__ = ["COMMAND_QOS", "TeleopNode", "TeleopNodeConfig", "main", "velocity_message"]
 
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 """Commands: reliable, depth 10 (docs/CONTRACTS.md)."""
