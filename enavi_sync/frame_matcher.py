@@ -29,6 +29,15 @@ transfer and jitter, a few to a few tens of ms):
   edge was lost and its time is filled in (``interpolated_triggers``). ``n = 0`` means a second
   frame for an edge already used: a duplicate frame, dropped (``duplicate_frames``).
   ``n > max_interpolated_periods`` (or too few edges to know the period): a host-time window.
+  A late frame's latency does not enter the median: a stalled driver that hands over frames
+  late must not move the estimate that the frames after the stall are matched with.
+- **Relock.** After ``_RELOCK_AFTER`` consecutive frames that the latency estimate did not match
+  to an edge within the tolerance (late, interpolated, host-time, duplicate), the estimate is
+  taken as wrong (a stall of the camera or its driver while the clock map moved, a changed
+  exposure) and found again as for the first frame: the latest edge at least
+  ``frame_latency_min_us`` and at most one trigger period more before the next frame's stamp
+  (``latency_relocks``). Without a candidate edge the old estimate stays; so a transient
+  disturbance costs a few frames, never the rest of the stream.
 - **No trigger.** While no edge has been seen at all and the stream has run ``trigger_wait_s``
   past a frame's expected time, or for frames that cannot be interpolated, the window ends at the
   frame's stamp minus ``frame_latency_us`` mapped to sensor time (``host_time_windows``,
@@ -59,6 +68,7 @@ from enavi_sync.episode_file import (
 __all__ = ["Edge", "FrameDecision", "FrameMatcher", "MatchCounts", "fit_to_host_ns", "fit_to_sensor_us"]
 
 _LATENCY_HISTORY = 16
+_RELOCK_AFTER = 8  # about a quarter of a second at 30 Hz
 _PERIOD_HISTORY = 32
 
 
@@ -128,6 +138,7 @@ class MatchCounts:
     trigger_edges: int = 0
     triggers_before_first_frame: int = 0
     triggers_after_last_frame: int = 0
+    latency_relocks: int = 0
 
     def as_dict(self) -> dict[str, int]:
         """The counts by name."""
@@ -178,6 +189,7 @@ class FrameMatcher:
         self._last_matched: Edge | None = None
         self._last_end_us: int | None = None
         self._pending_drop = False
+        self._misses = 0  # consecutive frames not matched within the tolerance of the estimate
         self._any_edge = False
         self._any_frame_kept = False
         # Clock fits by the stream progress (host ns) at which they became current.
@@ -285,13 +297,16 @@ class FrameMatcher:
     def _decide_first(self, progress_ns: int, final: bool) -> FrameDecision | object:
         frame = self._frames[0]
         latency = self._latency_ns()
-        if latency is None and self._edges:
+        relock = latency is not None and (self._misses >= _RELOCK_AFTER or not self._plausible(latency))
+        if (latency is None or relock) and self._edges:
             # First match: the latest edge at least frame_latency_min before the stamp.
             latest = frame.t_host_ns - self._latency_min_ns
             if progress_ns < latest and not final:
                 return _WAIT
             before = [edge for edge in self._edges if edge.t_host_ns <= latest]
-            if before:
+            if relock:
+                latency = self._relock(frame, before[-1] if before else None, latency)
+            elif before:
                 latency = frame.t_host_ns - before[-1].t_host_ns
         nominal = latency if latency is not None else self._latency_nominal_ns
         expected_ns = frame.t_host_ns - nominal
@@ -316,8 +331,39 @@ class FrameMatcher:
         if best is not None:
             self._consume_edges_before(best_index)
             self._edges.popleft()
+            self._misses = 0
             return self._matched(frame, best)
+        self._misses += 1
         return self._missing_edge(frame, expected_ns, nominal)
+
+    def _relock(self, frame: _Frame, latest: Edge | None, latency_ns: int | None) -> int | None:
+        """The latency from the latest edge allowed before ``frame``, if it is plausible.
+
+        Only an edge at most a trigger period beyond ``frame_latency_min`` qualifies: after a
+        trigger outage the last edge seen may be seconds old. Otherwise the estimate stays.
+        """
+        if latest is None or latest.period_us <= 0:
+            return latency_ns
+        candidate = frame.t_host_ns - latest.t_host_ns
+        if candidate > self._latency_min_ns + latest.period_us * 1000:
+            return latency_ns
+        self._latencies.clear()
+        self._misses = 0
+        self.counts.latency_relocks += 1
+        return candidate
+
+    def _plausible(self, latency_ns: int) -> bool:
+        """Whether a latency lies in [frame_latency_min, frame_latency_min + one period].
+
+        Every latency in that band matches frames to their own edges; one a period longer matches
+        each frame, just as consistently, to the edge before its own. Only the band tells them
+        apart, so an estimate outside it (learnt while the clock map or the stamps were off)
+        is relocked.
+        """
+        if not self._intervals:
+            return True
+        period_ns = statistics.median(self._intervals) * 1000
+        return self._latency_min_ns <= latency_ns <= self._latency_min_ns + period_ns
 
     def _consume_edges_before(self, index: int) -> None:
         """Drop the ``index`` unused edges that precede the one being used."""
@@ -342,9 +388,10 @@ class FrameMatcher:
         self._any_frame_kept = True
         return FrameDecision(frame.key, frame.t_host_ns, end_us, end_ns, self._flags(flags), latency_ns)
 
-    def _matched(self, frame: _Frame, edge: Edge) -> FrameDecision:
+    def _matched(self, frame: _Frame, edge: Edge, *, late: bool = False) -> FrameDecision:
         latency = frame.t_host_ns - edge.t_host_ns
-        self._latencies.append(latency)
+        if not late:
+            self._latencies.append(latency)
         self._last_matched = edge
         self.counts.matched_frames += 1
         return self._emit(frame, edge.t_sensor_us, edge.t_host_ns, 0, latency)
@@ -365,7 +412,7 @@ class FrameMatcher:
                     # puts it: a late frame, matched.
                     self.counts.late_frames += 1
                     self._consume_edges_before(late)
-                    return self._matched(frame, self._edges.popleft())
+                    return self._matched(frame, self._edges.popleft(), late=True)
                 if self._last_end_us is None or end_us > self._last_end_us:
                     # Unused edges before the filled-in one were frames lost.
                     index = 0

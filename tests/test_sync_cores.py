@@ -98,12 +98,31 @@ def test_clock_map_is_a_function_of_its_inputs() -> None:
 class _Scenario:
     """Trigger edges every period, frames stamped latency + jitter after their edge."""
 
-    def __init__(self, frames: int = 120, latency_us: int = 21_000, seed: int = 0) -> None:
+    def __init__(
+        self, frames: int = 120, latency_us: int = 21_000, seed: int = 0, stall: tuple[int, int] | None = None
+    ) -> None:
         rng = np.random.default_rng(seed)
         self.edges_us = 7_000_000 + PERIOD_US * np.arange(frames, dtype=np.int64)
         jitter_ns = rng.integers(-1_500_000, 1_500_000, frames)
-        self.frame_ns = _true_host_ns(self.edges_us) + latency_us * 1000 + jitter_ns
+        self.stall = stall
+        self.frame_ns = (
+            _true_host_ns(self.edges_us)
+            + latency_us * 1000
+            + jitter_ns
+            + np.array([self.stall_ns(int(t) + latency_us) for t in self.edges_us], dtype=np.int64)
+        )
         self.clock = ClockMap()
+
+    def stall_ns(self, t_us: int) -> int:
+        """Extra delay of every stamp taken at sensor time ``t_us``.
+
+        ``stall = (start_us, delay_ms)``: at ``start_us`` the camera drivers (events and frames alike)
+        stall for ``delay_ms``, then hand over what they held as fast as they can, catching up at
+        half real time (a publisher that fell behind and bursts).
+        """
+        if self.stall is None or t_us < self.stall[0]:
+            return 0
+        return max(0, self.stall[1] * 1_000_000 - (t_us - self.stall[0]) * 500)
 
     def run(
         self, *, drop_edges: set[int] = frozenset(), drop_frames: set[int] = frozenset(), **kwargs: object
@@ -116,7 +135,7 @@ class _Scenario:
         edges = [(int(t), i) for i, t in enumerate(self.edges_us) if i not in drop_edges]
         frames = [(int(h), i) for i, h in enumerate(self.frame_ns) if i not in drop_frames]
         for t in range(int(self.edges_us[0]) - 50_000, t_end, step_us):
-            self.clock.add(t, int(_true_host_ns(t)) + 200_000)
+            self.clock.add(t, int(_true_host_ns(t)) + 200_000 + self.stall_ns(t))
             fit = self.clock.fit
             while edges and edges[0][0] <= t:
                 edge_t, _ = edges.pop(0)
@@ -195,6 +214,25 @@ def test_without_triggers_windows_come_from_host_stamps() -> None:
     errors = [d.end_sensor_us - scenario.edges_us[d.key] for d in decisions]
     # Off by the stamp jitter (±1.5 ms) and the clock map's stamp delay (0.2 ms), no more.
     assert max(abs(e) for e in errors) < 2_000
+
+
+@pytest.mark.parametrize("stall_delay_ms", [100, 250, 400, 1000])
+@pytest.mark.parametrize("stall_start_s", [-0.1, 5.0])
+def test_a_driver_stall_costs_the_frames_it_touches_not_the_rest_of_the_stream(
+    stall_start_s: float, stall_delay_ms: int
+) -> None:
+    # At the stream's start the clock map itself is learnt from the late stamps; mid-stream it
+    # resets when the stall exceeds its jump threshold. Either way the matcher must relock.
+    start_us = 7_000_000 + round(stall_start_s * 1e6)
+    scenario = _Scenario(frames=600, stall=(start_us, stall_delay_ms))
+    matcher, decisions = scenario.run(match_tolerance_us=14_000)
+    recovered_us = start_us + 2 * stall_delay_ms * 1000 + 1_500_000  # caught up, then 1.5 s
+    after = [d for d in decisions if scenario.edges_us[d.key] > recovered_us]
+    expected_after = int((scenario.edges_us > recovered_us).sum())
+    assert len(after) == expected_after
+    assert all(d.end_sensor_us == scenario.edges_us[d.key] and d.flags == 0 for d in after)
+    counts = matcher.counts
+    assert len(decisions) + counts.duplicate_frames == 600  # every frame kept or counted
 
 
 def test_latency_longer_than_a_period_needs_the_lower_bound() -> None:
