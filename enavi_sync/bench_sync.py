@@ -4,6 +4,7 @@
 
     enavi-bench sync [--sim-bags DIR] [--work DIR] [--repeat 3] [--full-seconds 4]
                      [--online-seconds 60] [--rate-mev 10] [--skip offline|full|online ...]
+                     [--stall-s 0 [--stall-at-s 20]]
 
 Three measurements, each printed as a Markdown table with the machine and its load:
 
@@ -15,7 +16,8 @@ Three measurements, each printed as a Markdown table with the machine and its lo
   (EVK4-like words from :func:`enavi_sync.bench_codec.synthetic_stream`) with 1280x1024
   ``bayer_rggb8`` RGB at the trigger rate, odometry and commands, converted to 320x180.
 - **online, full resolution**: this process plays the same streams in real time (1 ms event
-  packets, 30.5 Hz frames stamped 22 ms after their edge, 50 Hz odometry, 20 Hz commands) to an
+  packets, 30.5 Hz frames stamped 22 ms after their edge, 50 Hz odometry, 20 Hz commands; the
+  events run on 0.1 s past the last frame so that its window closes) to an
   ``enavi-sync-node`` process for ``--online-seconds``; the node reports, on ``/diagnostics``,
   the latency from each frame's last needed input arriving (the middleware's receive time of
   the message that completed the frame) to its observation being published, and how many it
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import gc
 import os
 import platform
 import resource
@@ -60,6 +63,7 @@ TRIGGER_PERIOD_US = 32_768  # 8 x 4096 µs: the block shifts by whole TIME_HIGH 
 BLOCK_US = BLOCK_PERIODS * TRIGGER_PERIOD_US
 T0_US = 4096 * 1024  # where the block starts on the sensor clock (a multiple of 4096)
 FRAME_LATENCY_US = 22_000
+TAIL_US = 100_000
 DEFAULT_DDS_PROFILE = Path(__file__).resolve().parent.parent / "params" / "fastdds_large_data.xml"
 
 
@@ -99,14 +103,18 @@ class BlockStream:
         ]
         self.bytes_per_event = len(stream) / max(cd.size, 1)
 
+    def packet(self, cycle: int, index: int) -> bytes:
+        """Packet ``index`` of repetition ``cycle`` (its TIME_HIGH words advanced ``cycle`` blocks)."""
+        shift = (cycle * (BLOCK_US // 4096)) & 0xFFF
+        patched = self.packets[index][2].copy()
+        high = (patched >> 12) == 0x8
+        patched[high] = (patched[high] & 0xF000) | ((patched[high] + shift) & 0x0FFF)
+        return patched.tobytes()
+
     def cycle(self, index: int) -> Iterator[tuple[int, bytes]]:
         """The packets of repetition ``index``: (nominal start µs, bytes), time shifted by index blocks."""
-        shift = (index * (BLOCK_US // 4096)) & 0xFFF
-        for start, _, words in self.packets:
-            patched = words.copy()
-            high = (patched >> 12) == 0x8
-            patched[high] = (patched[high] & 0xF000) | ((patched[high] + shift) & 0x0FFF)
-            yield start + index * BLOCK_US, patched.tobytes()
+        for number, (start, _, _) in enumerate(self.packets):
+            yield start + index * BLOCK_US, self.packet(index, number)
 
 
 def _load() -> str:
@@ -266,6 +274,7 @@ class OnlineResult:
     latency_ms: tuple[float, float, float]
     node_cpu_percent: float
     player_late_ms_p99: float
+    player_late_ms_max: float
     diagnostics: dict[str, str]
 
 
@@ -275,7 +284,11 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
-    seconds: float, rate_mev: float, stream: BlockStream, dds_profile: Path | None
+    seconds: float,
+    rate_mev: float,
+    stream: BlockStream,
+    dds_profile: Path | None,
+    stall: tuple[float, float] | None = None,
 ) -> OnlineResult:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 80)
@@ -346,7 +359,7 @@ def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
             time.sleep(0.05)
         print(f"enavi-bench sync: playing {seconds:g} s in real time ...", file=sys.stderr)
         cpu0, t0 = _cpu_seconds(node_process.pid), time.monotonic()
-        result = _play(stream, seconds, (events_pub, image_pub, odom_pub, cmd_pub))
+        result = _play(stream, seconds, (events_pub, image_pub, odom_pub, cmd_pub), stall)
         time.sleep(2.0)  # the last observations and a diagnostics message
         node_cpu = (_cpu_seconds(node_process.pid) - cpu0) / (time.monotonic() - t0) * 100
     finally:
@@ -380,14 +393,50 @@ def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
         ),
         node_cpu_percent=node_cpu,
         player_late_ms_p99=result["late_p99_ms"],
+        player_late_ms_max=result["late_max_ms"],
         diagnostics=last,
     )
 
 
-def _play(  # noqa: PLR0915 - one real-time publishing loop
-    stream: BlockStream, seconds: float, publishers: tuple[Any, ...]
+def _schedule(stream: BlockStream, seconds: float) -> list[tuple[float, int, Any]]:
+    """What the player publishes: (µs after the start when due, kind, payload), in due order.
+
+    Built before the clock starts, so that a long run does not begin late and burst. Kinds: 0 an
+    event packet (payload: cycle, index; published when its ms is over, its bytes made when due,
+    as a 60 s stream at 10 Mev/s is 1.8 GB), 1 a frame, 2 odometry, 3 a command.
+    """
+    end_us = seconds * 1e6
+    # The event stream runs on TAIL_US past the last frame, as a camera's does, so that the last
+    # frame's window closes and every frame sent can be published.
+    events_end_us = end_us + TAIL_US
+    cycles = int(np.ceil(events_end_us / BLOCK_US))
+    items: list[tuple[float, int, Any]] = []
+    for cycle in range(cycles):
+        for index, (start, _, _) in enumerate(stream.packets):
+            if start + cycle * BLOCK_US - T0_US >= events_end_us:
+                break
+            items.append((start + cycle * BLOCK_US - T0_US + 1000, 0, (cycle, index)))
+        for edge in stream.rising_us:
+            t = int(edge) + cycle * BLOCK_US - T0_US
+            if t < end_us:
+                items.append((t + FRAME_LATENCY_US, 1, None))
+    items += [(t_us + 2000, 2, None) for t_us in np.arange(0, events_end_us, 20_000)]
+    items += [(t_us, 3, None) for t_us in np.arange(0, events_end_us, 50_000)]
+    items.sort(key=lambda item: (item[0], item[1]))
+    return items
+
+
+def _play(
+    stream: BlockStream,
+    seconds: float,
+    publishers: tuple[Any, ...],
+    stall: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
-    """Publish the streams in real time; return counts and how late the publishing was."""
+    """Publish the streams in real time; return counts and how late the publishing was.
+
+    ``stall = (at_s, for_s)``: at ``at_s`` into the run every stream stops for ``for_s`` and then
+    what was held is published as fast as it goes (a stalled camera driver), stamped when sent.
+    """
     from geometry_msgs.msg import Twist  # noqa: PLC0415
     from nav_msgs.msg import Odometry  # noqa: PLC0415
 
@@ -412,31 +461,18 @@ def _play(  # noqa: PLR0915 - one real-time publishing loop
             data=rng.integers(0, 256, 1280 * 1024, np.uint8),
         )
         images.append(bytearray(store.serialize_cdr(image, "sensor_msgs/msg/Image")))
+    items = _schedule(stream, seconds)
+    gc.collect()
+    gc.freeze()  # the schedule's objects out of the collector's reach: no full-collection pauses
     start_wall_ns = time.time_ns() + 200_000_000
-    t_first = T0_US
-    cycles = int(np.ceil(seconds * 1e6 / BLOCK_US))
-
-    def host_ns(t_us: float) -> int:
-        return start_wall_ns + round((t_us - t_first) * 1000)
-
-    # Schedule: (host ns when due, kind, payload); packets are published when their ms is over.
-    items: list[tuple[int, int, Any]] = []
-    for cycle in range(cycles):
-        for start, data in stream.cycle(cycle):
-            if start - t_first >= seconds * 1e6:
-                break
-            items.append((host_ns(start + 1000), 0, data))
-        for edge in stream.rising_us:
-            t = int(edge) + cycle * BLOCK_US
-            if t - t_first < seconds * 1e6:
-                items.append((host_ns(t + FRAME_LATENCY_US), 1, None))
-    end_ns = host_ns(t_first + seconds * 1e6)
-    items += [(t_ns + 2_000_000, 2, t_ns) for t_ns in range(start_wall_ns, end_ns, 20_000_000)]
-    items += [(t_ns, 3, None) for t_ns in range(start_wall_ns, end_ns, 50_000_000)]
-    items.sort(key=lambda item: (item[0], item[1]))
     late_ms: list[float] = []
     seq = frames = packets = 0
-    for due_ns, kind, payload in items:
+    stall_at_us = stall[0] * 1e6 if stall else float("inf")
+    for due_us, kind, payload in items:
+        due_ns = start_wall_ns + round(due_us * 1000)
+        if due_us >= stall_at_us and stall is not None:
+            time.sleep(stall[1])
+            stall_at_us = float("inf")
         now = time.time_ns()
         if now < due_ns:
             time.sleep((due_ns - now) / 1e9)
@@ -446,7 +482,12 @@ def _play(  # noqa: PLR0915 - one real-time publishing loop
             seq += 1
             events_pub.publish(
                 serialize_event_packet(
-                    stamp_ns=now, frame_id="event_camera", width=1280, height=720, seq=seq, events=payload
+                    stamp_ns=now,
+                    frame_id="event_camera",
+                    width=1280,
+                    height=720,
+                    seq=seq,
+                    events=stream.packet(*payload),
                 )
             )
             packets += 1
@@ -457,18 +498,20 @@ def _play(  # noqa: PLR0915 - one real-time publishing loop
             frames += 1
         elif kind == 2:
             odom = Odometry()
-            odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(payload, 1_000_000_000)
-            odom.twist.twist.linear.x = 0.3 + 0.2 * np.sin(payload / 1e9)
-            odom.twist.twist.angular.z = 0.5 * np.cos(payload / 1e9)
+            odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(now, 1_000_000_000)
+            odom.twist.twist.linear.x = 0.3 + 0.2 * np.sin(due_us / 1e6)
+            odom.twist.twist.angular.z = 0.5 * np.cos(due_us / 1e6)
             odom_pub.publish(odom)
         else:
             command_message = Twist()
             command_message.linear.x = 0.3
             cmd_pub.publish(command_message)
+    gc.unfreeze()
     return {
         "frames": frames,
         "packets": packets,
         "late_p99_ms": float(np.percentile(late_ms, 99)),
+        "late_max_ms": float(np.max(late_ms)),
     }
 
 
@@ -507,7 +550,9 @@ def _report(
             "|---|---|",
             f"| run | {online.seconds:g} s at {args.rate_mev:g} Mev/s, {online.packets_sent} "
             "packets; DDS profile "
-            f"{Path(args.dds_profile).name if args.dds_profile else 'Fast DDS defaults'} |",
+            f"{Path(args.dds_profile).name if args.dds_profile else 'Fast DDS defaults'}"
+            + (f"; every stream stalled {args.stall_s:g} s at {args.stall_at_s:g} s" if args.stall_s else "")
+            + " |",
             f"| frames sent / observations published / received | {online.frames_sent} / "
             f"{online.published} / "
             f"{online.received} |",
@@ -515,7 +560,8 @@ def _report(
             f"**{p99:.2f}** / "
             f"{worst:.2f} ms |",
             f"| repairs reported | dropped {online.diagnostics.get('dropped_frames', '?')}, interpolated "
-            f"{online.diagnostics.get('interpolated_triggers', '?')}, late odometry "
+            f"{online.diagnostics.get('interpolated_triggers', '?')}, relocks "
+            f"{online.diagnostics.get('latency_relocks', '?')}, late odometry "
             f"{online.diagnostics.get('late_odometry_frames', '?')}, restarts "
             f"{online.diagnostics.get('restarts', '?')} |",
             f"| frames pending in the node at the end / duplicates / host-time windows | "
@@ -528,15 +574,14 @@ def _report(
             f"{online.diagnostics.get('received_odom', '?')} / "
             f"{online.diagnostics.get('received_commands', '?')} |",
             f"| node CPU | {online.node_cpu_percent:.0f} % of one core |",
-            f"| player lateness p99 | {online.player_late_ms_p99:.2f} ms |",
+            f"| player lateness p99 / max | {online.player_late_ms_p99:.2f} / "
+            f"{online.player_late_ms_max:.2f} ms |",
             "",
         ]
     return "\n".join(lines)
 
 
-@command("enavi-bench sync")
-def main(argv: list[str] | None = None) -> int:
-    """Run the sync benchmarks and print their Markdown report."""
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="enavi-bench sync", description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--sim-bags", type=Path, help="enavi-sim episodes to convert (default: made in --work)"
@@ -554,11 +599,27 @@ def main(argv: list[str] | None = None) -> int:
         default=str(DEFAULT_DDS_PROFILE),
         help="Fast DDS profile for the online run ('' for Fast DDS's defaults)",
     )
+    parser.add_argument(
+        "--stall-s",
+        type=float,
+        default=0.0,
+        help="online: stop every stream once for this long, then burst (a stalled driver)",
+    )
+    parser.add_argument("--stall-at-s", type=float, default=20.0, help="online: when the stall starts")
     parser.add_argument("--output", type=Path, help="also write the report to this file")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --output")
-    args = parser.parse_args(argv)
+    return parser
+
+
+@command("enavi-bench sync")
+def main(argv: list[str] | None = None) -> int:
+    """Run the sync benchmarks and print their Markdown report."""
+    args = _parser().parse_args(argv)
     if args.repeat < 1 or args.online_seconds <= 0 or args.full_seconds <= 0 or args.rate_mev <= 0:
         msg = "--repeat, --online-seconds, --full-seconds and --rate-mev must be positive"
+        raise EnaviError(msg)
+    if args.stall_s < 0 or not 0 <= args.stall_at_s < args.online_seconds:
+        msg = "--stall-s must be >= 0 and --stall-at-s within the online run"
         raise EnaviError(msg)
     load0 = _load()
     temporary = None
@@ -583,7 +644,8 @@ def main(argv: list[str] | None = None) -> int:
         if "online" not in args.skip:
             assert stream is not None
             profile = None if args.dds_profile in (None, "") else Path(args.dds_profile)
-            online = _online(args.online_seconds, args.rate_mev, stream, profile)
+            stall = (args.stall_at_s, args.stall_s) if args.stall_s > 0 else None
+            online = _online(args.online_seconds, args.rate_mev, stream, profile, stall)
         report = _report(offline, online, stream, args, load0)
     finally:
         if temporary is not None:

@@ -60,3 +60,39 @@ def test_codec_benchmark_prints_the_comparison_table() -> None:
     assert [line.split(":")[0] for line in scans] == ["Trigger scan, real bag", "Trigger scan, synthetic"]
     assert all(float(line.split(": ")[1].split("x")[0]) > 0 for line in scans)
     assert any(line.startswith("Windows at each rising edge, real bag: 2080 windows") for line in lines)
+
+
+def test_sync_benchmark_refuses_a_stall_outside_the_run() -> None:
+    done = _run_bench(
+        "sync", "--skip", "offline", "full", "--online-seconds", "3", "--stall-s", "0.3", "--stall-at-s", "5"
+    )
+    assert done.returncode == 1
+    assert (
+        done.stderr.strip()
+        == "enavi-bench sync: --stall-s must be >= 0 and --stall-at-s within the online run"
+    )
+
+
+@pytest.mark.slow
+def test_sync_benchmark_plays_a_stalled_stream_to_the_node_and_reports_it() -> None:
+    # A node process and a real-time player; what arrives depends on the machine's load, so this
+    # checks the report's sense, not its figures (those are in README "Synchronization").
+    done = _run_bench(
+        "sync", "--skip", "offline", "full", "--online-seconds", "3", "--stall-s", "0.3", "--stall-at-s", "1"
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = {
+        line.split("|")[1].strip(): line.split("|")[2].strip()
+        for line in done.stdout.splitlines()
+        if line.startswith("| ")
+    }
+    assert "every stream stalled 0.3 s at 1 s" in rows["run"]
+    sent, published, received = (
+        int(v) for v in rows["frames sent / observations published / received"].split(" / ")
+    )
+    assert sent == 92 and 0 < published <= sent and received <= published
+    taken_images = int(
+        rows["messages taken by the node: events / images / odometry / commands"].split(" / ")[1]
+    )
+    assert published <= taken_images <= sent
+    assert float(rows["player lateness p99 / max"].split(" / ")[1].split()[0]) >= 250  # the stall
