@@ -22,6 +22,7 @@ pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray
 from enavi_msgs.msg import SyncedObservation
 from geometry_msgs.msg import Twist, TwistStamped
+from message_recorder import Recorder
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
@@ -62,17 +63,6 @@ def observation(rgb: np.ndarray, events: np.ndarray, stamp: Any = None) -> Synce
     message.events.step = width * 4
     message.events.data = events.tobytes()
     return message
-
-
-class Recorder:
-    def __init__(self) -> None:
-        self.messages: list[tuple[float, Any]] = []
-
-    def __call__(self, message: Any) -> None:
-        self.messages.append((time.monotonic(), message))
-
-    def since(self, t_s: float) -> list[Any]:
-        return [m for t, m in self.messages if t >= t_s]
 
 
 class Feed:

@@ -19,6 +19,7 @@ import yaml
 pytest.importorskip("rclpy")
 
 from geometry_msgs.msg import Twist, TwistStamped
+from message_recorder import Recorder
 from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
@@ -39,19 +40,6 @@ FAST = {
     "expo": 0.0,
 }
 PERIOD_S = 1.0 / 30.0
-
-
-class Recorder:
-    """Messages received on one topic, with their arrival times (monotonic s)."""
-
-    def __init__(self) -> None:
-        self.messages: list[tuple[float, Any]] = []
-
-    def __call__(self, message: Any) -> None:
-        self.messages.append((time.monotonic(), message))
-
-    def since(self, t_s: float) -> list[Any]:
-        return [m for t, m in self.messages if t >= t_s]
 
 
 class FakePad:
