@@ -150,6 +150,7 @@ def dataset_stats(folder: Path) -> dict[str, Any]:
         "dropped_frames",
         "interpolated_triggers",
         "late_frames",
+        "latency_relocks",
         "host_time_windows",
         "duplicate_frames",
         "event_packets_missing",
