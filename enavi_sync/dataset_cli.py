@@ -4,7 +4,7 @@
 
     enavi-dataset split DIR [--seed N] [--train-map MAP]   # re-make manifest.json's roles and splits
     enavi-dataset stats DIR [--json]                        # episodes, frames, actions, events, repairs
-    enavi-dataset preview EPISODE.h5 --out PNG [--frames 8] [--start I] [--step K] [--overwrite]
+    enavi-dataset preview EPISODE.h5 --out PNG|MP4 [--frames N] [--start I] [--step K] [--fps F] [--overwrite]
 
 ``split`` rebuilds the manifest from the episode files in ``DIR`` (every ``*.h5`` that is a complete
 episode) with the paper's four dataset variants (:mod:`enavi_sync.dataset`: 80/10/10 by episode,
@@ -13,6 +13,11 @@ episodes for the zero-shot study; other maps for generalization) and prints each
 ``stats`` reads only attributes and the small per-frame datasets. ``preview`` draws, for evenly
 spaced frames of one episode, the RGB frame, the event histogram over a grey copy of it (ON red,
 OFF blue) and, below, the action labels over the whole episode with the shown frames marked.
+With ``--out`` ending in ``.mp4`` it writes a video instead (MPEG-4 part 2, OpenCV's ``mp4v``,
+which every OpenCV wheel can write): per frame, the RGB frame and the event overlay side by side
+at the output size, with a line below giving the frame, its time, its labels (odometry v and ω)
+and its event count; every frame from ``--start`` (``--step`` 1 and all frames by default), at
+the episode's own frame rate unless ``--fps`` says otherwise.
 """
 
 from __future__ import annotations
@@ -32,7 +37,14 @@ from enavi_sync import dataset
 from enavi_sync import episode_file as ef
 from enavi_sync.cli import EnaviError, atomic_output, command
 
-__all__ = ["dataset_stats", "event_overlay", "main", "rebuild_manifest", "write_preview"]
+__all__ = [
+    "dataset_stats",
+    "event_overlay",
+    "main",
+    "rebuild_manifest",
+    "write_preview",
+    "write_preview_video",
+]
 
 
 def _episode_files(folder: Path) -> list[ef.EpisodeHeader]:
@@ -238,6 +250,86 @@ def write_preview(
     return rows
 
 
+_VIDEO_TEXT_BAND_PX = 24
+
+
+def write_preview_video(
+    episode_path: Path,
+    out: Path,
+    *,
+    frames: int = 0,
+    start: int = 0,
+    step: int = 1,
+    fps: float = 0.0,
+    overwrite: bool = False,
+) -> list[int]:
+    """Write the MP4 preview of one episode (module docstring); return the frame rows in it.
+
+    Args:
+        episode_path: the episode file.
+        out: the ``.mp4`` to write (atomically: nothing appears unless the whole video was written).
+        frames: most frames in the video; 0: every frame from ``start``.
+        start: first frame row.
+        step: rows between video frames.
+        fps: video frame rate; 0: the episode's (the median frame interval).
+        overwrite: replace an existing ``out``.
+    """
+    import cv2  # noqa: PLC0415 - only the video needs OpenCV's writer
+
+    with ef.open_episode(episode_path) as episode:
+        count = len(episode)
+        if count == 0:
+            msg = f"{episode_path}: the episode has no frames"
+            raise ef.EpisodeError(msg)
+        if not 0 <= start < count:
+            msg = f"--start {start} is outside the episode's {count} frames"
+            raise EnaviError(msg)
+        rows = list(range(start, count, max(1, step)))
+        rows = rows[:frames] if frames > 0 else rows
+        t_host_ns = episode[ef.T_HOST_NS][:]
+        if fps <= 0:
+            intervals_s = np.diff(t_host_ns.astype(np.int64)) / 1e9
+            fps = (
+                1.0 / float(np.median(intervals_s))
+                if intervals_s.size and np.median(intervals_s) > 0
+                else 30.0
+            )
+        action = episode[ef.ACTION][:]
+        height, width = episode[ef.RGB].shape[1:3]
+        size = (2 * width, height + _VIDEO_TEXT_BAND_PX)
+        with atomic_output(out, overwrite=overwrite) as temporary:
+            # OpenCV picks the container by the file name's extension.
+            video_path = temporary.with_name(temporary.name + ".mp4")
+            fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
+            writer = cv2.VideoWriter(str(video_path), fourcc, fps, size)
+            try:
+                if not writer.isOpened():
+                    msg = f"{out}: OpenCV cannot write MPEG-4 video here (write a .png preview instead)"
+                    raise EnaviError(msg)
+                for row in rows:
+                    rgb = episode[ef.RGB][row]
+                    events = episode[ef.EVENTS][row]
+                    canvas = np.zeros((size[1], size[0], 3), np.uint8)
+                    canvas[:height, :width] = rgb
+                    canvas[:height, width:] = event_overlay(rgb, events)
+                    v_mps, omega_rps = (float(x) for x in action[row])
+                    caption = (
+                        f"#{row}  {(t_host_ns[row] - t_host_ns[0]) / 1e9:6.2f} s  v {v_mps:+.2f} m/s  "
+                        f"w {omega_rps:+.2f} rad/s  {int(events.sum())} events"
+                    )
+                    cv2.putText(
+                        canvas, caption, (6, height + 17), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (230, 230, 230), 1
+                    )
+                    writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+            finally:
+                writer.release()
+            try:
+                video_path.rename(temporary)
+            finally:
+                video_path.unlink(missing_ok=True)
+    return rows
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="enavi-dataset", description="Splits, statistics and previews of a dataset."
@@ -250,12 +342,15 @@ def _parser() -> argparse.ArgumentParser:
     stats = commands.add_parser("stats", help="dataset statistics")
     stats.add_argument("folder", type=Path)
     stats.add_argument("--json", action="store_true", help="print JSON")
-    preview = commands.add_parser("preview", help="a PNG strip of one episode")
+    preview = commands.add_parser("preview", help="a PNG strip or an MP4 video of one episode")
     preview.add_argument("episode", type=Path, help="an episode file (.h5)")
-    preview.add_argument("--out", type=Path, required=True, help="PNG to write")
-    preview.add_argument("--frames", type=int, default=8, help="frames shown")
+    preview.add_argument("--out", type=Path, required=True, help="PNG or MP4 (by the extension) to write")
+    preview.add_argument("--frames", type=int, help="frames shown (PNG default 8; MP4 default all)")
     preview.add_argument("--start", type=int, default=0, help="first frame shown")
-    preview.add_argument("--step", type=int, default=0, help="frames between shown ones (default: spread)")
+    preview.add_argument(
+        "--step", type=int, default=0, help="frames between shown ones (PNG default: spread; MP4: 1)"
+    )
+    preview.add_argument("--fps", type=float, default=0.0, help="MP4 frame rate (default: the episode's)")
     preview.add_argument("--overwrite", action="store_true")
     return parser
 
@@ -276,11 +371,36 @@ def main(argv: list[str] | None = None) -> int:
             for key, value in stats.items():
                 print(f"{key}: {value}")
         return 0
-    if args.frames < 1:
+    if args.frames is not None and args.frames < 1:
         msg = f"--frames must be at least 1, not {args.frames}"
         raise EnaviError(msg)
-    rows = write_preview(
-        args.episode, args.out, frames=args.frames, start=args.start, step=args.step, overwrite=args.overwrite
-    )
-    print(f"enavi-dataset: wrote {args.out} (frames {', '.join(map(str, rows))})")
+    if args.step < 0 or args.fps < 0:
+        msg = "--step and --fps must not be negative"
+        raise EnaviError(msg)
+    suffix = args.out.suffix.lower()
+    if suffix == ".mp4":
+        rows = write_preview_video(
+            args.episode,
+            args.out,
+            frames=args.frames or 0,
+            start=args.start,
+            step=args.step or 1,
+            fps=args.fps,
+            overwrite=args.overwrite,
+        )
+        shown = f"{len(rows)} frames, {rows[0]} to {rows[-1]}"
+    elif suffix == ".png":
+        rows = write_preview(
+            args.episode,
+            args.out,
+            frames=args.frames or 8,
+            start=args.start,
+            step=args.step,
+            overwrite=args.overwrite,
+        )
+        shown = f"frames {', '.join(map(str, rows))}"
+    else:
+        msg = f"--out {args.out}: a preview is a .png strip or an .mp4 video"
+        raise EnaviError(msg)
+    print(f"enavi-dataset: wrote {args.out} ({shown})")
     return 0

@@ -78,3 +78,41 @@ def test_preview_writes_a_png_strip(
     assert dataset_main(["preview", str(episode), "--out", str(out)]) == 1  # exists
     assert dataset_main(["preview", str(tmp_path / "nope.h5"), "--out", str(tmp_path / "x.png")]) == 1
     assert "no such episode file" in capsys.readouterr().err
+
+
+def test_preview_writes_an_mp4_video_of_every_frame(
+    small_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import cv2
+
+    from enavi_sync import episode_file as ef
+    from enavi_sync.dataset_cli import event_overlay
+
+    episode = sorted(small_dataset.glob("*.h5"))[0]
+    out = tmp_path / "preview.mp4"
+    assert dataset_main(["preview", str(episode), "--out", str(out), "--start", "2"]) == 0
+    with ef.open_episode(episode) as opened:
+        count = len(opened)
+        rgb, events = opened[ef.RGB][2], opened[ef.EVENTS][2]
+    assert f"({count - 2} frames, 2 to {count - 1})" in capsys.readouterr().out
+    assert not [p for p in tmp_path.iterdir() if p.name != "preview.mp4"]  # no temporary left
+    video = cv2.VideoCapture(str(out))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == count - 2
+    assert video.get(cv2.CAP_PROP_FPS) == pytest.approx(30.0, abs=0.5)
+    ok, first = video.read()
+    video.release()
+    assert ok
+    height, width = rgb.shape[:2]
+    assert first.shape == (height + 24, 2 * width, 3)
+    first = cv2.cvtColor(first, cv2.COLOR_BGR2RGB).astype(np.float32)
+    # Lossy video (4:2:0 chroma, 8x8 blocks): compared at a quarter of the size, the frame and the
+    # overlay come back close to what was drawn, side by side.
+
+    def coarse(image: np.ndarray) -> np.ndarray:
+        return cv2.resize(image.astype(np.float32), (width // 4, height // 4), interpolation=cv2.INTER_AREA)
+
+    assert np.abs(coarse(first[:height, :width]) - coarse(rgb)).mean() < 10
+    assert np.abs(coarse(first[:height, width:]) - coarse(event_overlay(rgb, events))).mean() < 10
+    assert np.abs(coarse(first[:height, width:]) - coarse(rgb)).mean() > 20  # and not swapped
+    assert dataset_main(["preview", str(episode), "--out", str(tmp_path / "x.gif")]) == 1
+    assert "a preview is a .png strip or an .mp4 video" in capsys.readouterr().err
