@@ -4,7 +4,7 @@ Usage::
 
     enavi-sim --preset smoke|demo|study --out DIR [--seed N] [--storage mcap|sqlite3] [--overwrite]
               [--map M ...] [--path P ...] [--subject S ...] [--light normal|low ...]
-              [--duration-s X] [--episodes N] [--calibration N]
+              [--duration-s X] [--episodes N] [--calibration N] [--starts origin|spread]
               [--event-size WxH] [--rgb-size WxH]
               [--drop-frames N] [--drop-packets FRACTION] [--no-trigger-line]
               [--threads N] [--progress]
@@ -29,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from enavi_sim.config import LIGHTINGS, PRESETS, FaultSpec, SimError, WorldConfig, preset
+from enavi_sim.config import LIGHTINGS, PRESETS, STARTS, FaultSpec, SimError, WorldConfig, preset
 from enavi_sim.episode import STORAGES, EpisodeResult, write_episode
 from enavi_sim.maps import MAP_NAMES, PATH_NAMES
 from enavi_sim.person import SUBJECTS
@@ -79,6 +79,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration-s", type=float, help="seconds per episode (preset's default otherwise)")
     parser.add_argument("--episodes", type=int, help="person episodes in total (cycling through the choices)")
     parser.add_argument("--calibration", type=int, help="blinking-checkerboard calibration episodes")
+    parser.add_argument(
+        "--starts",
+        default="origin",
+        choices=STARTS,
+        help="where person episodes start: at their path's start, or spread along it (turns included)",
+    )
     parser.add_argument(
         "--event-size", default=None, help="event sensor WxH (at most 1280x720; default 640x360)"
     )
@@ -154,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         episodes=args.episodes,
         calibration_episodes=args.calibration,
         faults=_faults(args),
+        starts=args.starts,
     )
     out: Path = args.out
     _check_output(out, overwrite=args.overwrite)

@@ -28,6 +28,7 @@ __all__ = [
     "MAX_EVENT_SIZE",
     "MAX_RGB_SIZE",
     "PRESETS",
+    "STARTS",
     "ClockParams",
     "EpisodeSpec",
     "ExpertParams",
@@ -48,6 +49,11 @@ MAX_RGB_SIZE = (1280, 1024)
 """The Blackfly S (Python1300) full resolution."""
 MIN_RGB_SIZE = (64, 48)
 PRESETS = ("smoke", "demo", "study")
+STARTS_ORIGIN = "origin"
+STARTS_SPREAD = "spread"
+STARTS = (STARTS_ORIGIN, STARTS_SPREAD)
+"""Where a preset's person episodes start on their paths (:func:`preset`)."""
+_GOLDEN_FRACTION = (5**0.5 - 1) / 2
 
 
 def _check_range(owner: str, name: str, value: float, low: float, high: float) -> None:
@@ -382,6 +388,10 @@ class EpisodeSpec:
         index: position in its run (host start time = epoch + index * spacing).
         calibration: a blinking-checkerboard calibration episode (no person, robot still).
         faults: faults to inject.
+        start_fraction: where along its path the episode starts, as a fraction of the stretch
+            that still leaves the person the whole episode to walk (the robot at that arc length,
+            the person 1.7 m further on); 0 is the path's start. Episodes that start at the path's
+            start see its first straight only; starting along it puts its turns in short episodes.
     """
 
     name: str
@@ -394,6 +404,7 @@ class EpisodeSpec:
     index: int = 0
     calibration: bool = False
     faults: FaultSpec = dataclasses.field(default_factory=FaultSpec)
+    start_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         """Refuse unknown maps, paths, subjects, lights and impossible durations."""
@@ -411,6 +422,7 @@ class EpisodeSpec:
                 msg = f"unknown subject {self.subject!r} (subjects: {', '.join(SUBJECTS)})"
                 raise SimError(msg)
         _check_range("episode", "duration_s", self.duration_s, 0.2, 3600.0)
+        _check_range("episode", "start_fraction", self.start_fraction, 0.0, 1.0)
         if self.seed < 0:
             msg = f"seed must not be negative, got {self.seed}"
             raise SimError(msg)
@@ -491,8 +503,13 @@ def preset(
     episodes: int | None = None,
     calibration_episodes: int | None = None,
     faults: FaultSpec | None = None,
+    starts: str = STARTS_ORIGIN,
 ) -> list[EpisodeSpec]:
     """The episodes of preset ``name``, with any explicit choice replacing the preset's own.
+
+    ``starts``: ``origin`` (every episode at its path's start) or ``spread`` (person episode ``k``
+    at ``start_fraction = frac(k * 0.618...)``, the golden-ratio sequence, so that any number of
+    consecutive episodes covers the path evenly, its turns included).
 
     Person episodes are the product maps x paths x subjects x lights (in that order), repeated to
     ``episodes`` in total when given. Calibration episodes (one per calibration map unless
@@ -534,6 +551,9 @@ def preset(
     if calibration_episodes is not None and calibration_episodes < 0:
         msg = f"--calibration must not be negative, got {calibration_episodes}"
         raise SimError(msg)
+    if starts not in STARTS:
+        msg = f"unknown starts {starts!r} (starts: {', '.join(STARTS)})"
+        raise SimError(msg)
     duration = recipe.duration_s if duration_s is None else duration_s
     specs: list[EpisodeSpec] = []
     for index, (map_name, path, subject, lighting) in enumerate(combos):
@@ -551,6 +571,7 @@ def preset(
                 seed=seed * 100_003 + index,
                 index=index,
                 faults=episode_faults,
+                start_fraction=(index * _GOLDEN_FRACTION) % 1.0 if starts == STARTS_SPREAD else 0.0,
             )
         )
     calibration_maps = recipe.calibration_maps if maps is None else chosen_maps

@@ -349,6 +349,7 @@ def _metadata(
                 "seed": spec.seed,
                 "index": spec.index,
                 "duration_s": spec.duration_s,
+                "start_fraction": spec.start_fraction,
                 "faults": dataclasses.asdict(spec.faults),
             },
             "world": config.as_dict(),

@@ -56,6 +56,9 @@ Float32Array = npt.NDArray[np.float32]
 
 PERSON_START_AHEAD_M = 1.7
 """The person starts this far along the path ahead of the robot."""
+WALK_ALLOWANCE = 1.4
+"""An episode that starts along its path leaves the person its duration times the subject's
+walking speed times this much path to walk (the walk's own speed varies by up to ~35 %)."""
 LOSS_AFTER_S = 1.0
 """Following metrics: the person out of view for this long counts as one loss."""
 BOARD_SQUARES = (9, 6)
@@ -284,16 +287,7 @@ class World:
             x, y, yaw = self.map.calibration_spot
             self.walker: Walker | None = None
         else:
-            path = self.map.path(episode.path)
-            x, y, yaw = path.at(0.0)
-            speed_factor = float(self._rng_person.uniform(0.85, 1.15))
-            self.walker = Walker(
-                path,
-                SUBJECTS[episode.subject],
-                self._rng_person,
-                start_s_m=PERSON_START_AHEAD_M,
-                speed_factor=speed_factor,
-            )
+            self.walker, (x, y, yaw) = self._start_walker(episode)
         self.base = Kobuki(robot, self.map, x_m=x, y_m=y, yaw_rad=yaw, rng=self._rng_robot)
         self.odometry = WheelOdometry(robot)
         self.expert = Teleoperator(config.expert, self.map, self._rng_expert)
@@ -390,6 +384,22 @@ class World:
         return self._truth(t_s, robot, person)
 
     # --- physics ------------------------------------------------------------------------------
+
+    def _start_walker(self, episode: EpisodeSpec) -> tuple[Walker, tuple[float, float, float]]:
+        """The person's walker and the robot's start pose (x m, y m, yaw rad) on the path."""
+        path = self.map.path(episode.path)
+        subject = SUBJECTS[episode.subject]
+        walk_m = episode.duration_s * subject.speed_mps * WALK_ALLOWANCE
+        start_m = episode.start_fraction * max(0.0, path.length_m - PERSON_START_AHEAD_M - walk_m)
+        speed_factor = float(self._rng_person.uniform(0.85, 1.15))
+        walker = Walker(
+            path,
+            subject,
+            self._rng_person,
+            start_s_m=start_m + PERSON_START_AHEAD_M,
+            speed_factor=speed_factor,
+        )
+        return walker, path.at(start_m)
 
     def _choose_dropped_frames(self, rng: np.random.Generator) -> frozenset[int]:
         wanted = self.episode.faults.dropped_frames

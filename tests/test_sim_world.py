@@ -298,10 +298,8 @@ def test_joystick_deadzone_reads_zero_then_rescales_to_full() -> None:
     assert apply_deadzone(-0.525, 0.05) == pytest.approx(-0.5)
 
 
-@pytest.mark.parametrize(("path", "subject"), [("P2", "S1"), ("P3", "S2")])
-def test_expert_turns_with_the_bearing_and_drives_with_the_distance(path: str, subject: str) -> None:
-    """Over 40 s of following, commands are explained by where the person is (physics only)."""
-    world = World(WorldConfig(), _episode(path=path, subject=subject, duration_s=40.0), sensors=False)
+def _follow(world: World) -> tuple[dict[str, float], np.ndarray, bool]:
+    """Run ``world`` with its expert; the command/person correlations, the commands, Joy consistency."""
     frames, commands, joy_consistent = [], [], True
     expert = world.config.expert
     while not world.done:
@@ -325,13 +323,18 @@ def test_expert_turns_with_the_bearing_and_drives_with_the_distance(path: str, s
                 )
             )
     table = np.array(frames)
+    command_table = np.array(commands, float)
     result = expert_correlations(
-        table[:, 0].astype(np.int64),
-        table[:, 1],
-        table[:, 2],
-        table[:, 3].astype(bool),
-        np.array(commands, float),
+        table[:, 0].astype(np.int64), table[:, 1], table[:, 2], table[:, 3].astype(bool), command_table
     )
+    return result, command_table, joy_consistent
+
+
+@pytest.mark.parametrize(("path", "subject"), [("P2", "S1"), ("P3", "S2")])
+def test_expert_turns_with_the_bearing_and_drives_with_the_distance(path: str, subject: str) -> None:
+    """Over 40 s of following, commands are explained by where the person is (physics only)."""
+    world = World(WorldConfig(), _episode(path=path, subject=subject, duration_s=40.0), sensors=False)
+    result, _, joy_consistent = _follow(world)
     assert joy_consistent, "every Twist must equal its Joy axes times the teleop scales"
     assert result["angular_vs_bearing"] > 0.8, (
         f"angular command vs bearing: r = {result['angular_vs_bearing']:.3f}"
@@ -344,6 +347,38 @@ def test_expert_turns_with_the_bearing_and_drives_with_the_distance(path: str, s
         f"the expert kept the person in view {summary['person_in_view_fraction']:.0%}"
     )
     assert summary["collisions"] == 0
+
+
+def test_short_p1_episodes_spread_along_the_path_teach_turning() -> None:
+    """8 s episodes at P1's start see its first straight only; spread along it, some see its turns.
+
+    P1 is the simple path (long straights), so only some of the spread episodes turn; in those the
+    expert's angular command follows the person's bearing, which is what a policy can learn.
+    """
+    turning: dict[str, list[float]] = {}
+    for starts in ("origin", "spread"):
+        specs = preset(
+            "demo",
+            maps=["office_a"],
+            paths=["P1"],
+            episodes=6,
+            duration_s=8.0,
+            calibration_episodes=0,
+            starts=starts,
+        )
+        turning[starts] = []
+        for spec in specs:
+            world = World(WorldConfig(), spec, sensors=False)
+            start_m = world.walker.state.s_m
+            result, table, _ = _follow(world)
+            assert world.walker.state.s_m - start_m > 3.0, "every episode leaves the person path to walk"
+            assert world.metrics.summary()["collisions"] == 0
+            if table[:, 2].std() > 0.05:  # rad/s: the expert turned (joystick jitter alone: ~0.015)
+                turning[starts].append(result["angular_vs_bearing"])
+    assert turning["origin"] == []
+    assert len(turning["spread"]) >= 2, turning
+    assert min(turning["spread"]) > 0.75, turning
+    assert [s.start_fraction for s in preset("demo", episodes=3, calibration_episodes=0)] == [0.0] * 3
 
 
 # --- presets and bad input ---------------------------------------------------------------------
