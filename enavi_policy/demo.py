@@ -2,14 +2,15 @@ r"""``enavi-demo``: the whole eNavi pipeline on the synthetic world, from bags t
 
 ::
 
-    enavi-demo [--quick] [--out DIR] [--threads N] [--progress] [--list]
+    enavi-demo [--quick] [--out DIR] [--threads N] [--starts origin|spread] [--progress] [--list]
 
 Stages, each one of the project's own commands called through its ``main(argv)`` (or, for the
 ROS stages, as a child process):
 
 1. ``simulate-train-map``, ``simulate-other-maps``, ``simulate-calibration``: ``enavi-sim``
    writes the robot's bags: the training map with several paths and both subjects under normal and
-   low light, held-out maps, and a blinking-checkerboard calibration episode.
+   low light, held-out maps, and a blinking-checkerboard calibration episode (``--starts
+   spread``: the person episodes start along their paths, so that short episodes include turns).
 2. ``calibrate``: ``enavi-calibrate`` fits the RGB -> event homography from the calibration episode.
 3. ``convert``: ``enavi-convert`` synchronizes every person episode into HDF5 episode files with that
    homography and a manifest with the paper's splits.
@@ -87,6 +88,8 @@ class DemoPlan:
         patience: early-stopping patience, epochs.
         batch_size: training batch size.
         closed_loop_duration_s: simulated seconds of the closed-loop episode.
+        starts: where the person episodes start on their paths (``enavi-sim --starts``):
+            ``origin`` (each path's first straight) or ``spread`` (along the path, turns included).
     """
 
     name: str
@@ -103,6 +106,7 @@ class DemoPlan:
     patience: int
     batch_size: int
     closed_loop_duration_s: float
+    starts: str = "origin"
 
     def fingerprint(self) -> str:
         """A short hash of the plan: markers of another plan never count."""
@@ -584,7 +588,8 @@ def _report_markdown(
     lines = [
         "# eNavi demo report",
         "",
-        f"Plan `{plan.name}` (`enavi-demo{' --quick' if plan.name == 'quick' else ''}`), "
+        f"Plan `{plan.name}` (`enavi-demo{' --quick' if plan.name == 'quick' else ''}"
+        f"{' --starts spread' if plan.starts == 'spread' else ''}`), "
         f"RGB encoder initialisation `{settings.rgb_weights}`, policies trained on split `{plan.split}` "
         f"(normal light) at {plan.output_width}x{plan.output_height} pixels.",
         "",
@@ -689,8 +694,9 @@ def build_stages(settings: DemoSettings, timings: Callable[[], list[StageOutcome
     duration = str(plan.episode_duration_s)
     train_map = ["--map", "office_a", "--path", *plan.train_paths, "--subject", "S1", "S2"]
     train_map += ["--light", "normal", "low", "--episodes", str(plan.train_episodes), "--calibration", "0"]
+    train_map += ["--starts", plan.starts]
     other = ["--map", *plan.other_maps, "--path", plan.train_paths[0], "--subject", "S2"]
-    other += ["--light", *plan.other_lightings, "--calibration", "0"]
+    other += ["--light", *plan.other_lightings, "--calibration", "0", "--starts", plan.starts]
     calibration = ["--map", "office_a", "--episodes", "0", "--calibration", "1"]
     calibration += ["--duration-s", str(plan.calibration_duration_s)]
     stages = [
@@ -786,6 +792,10 @@ def _check_plan(folder: Path, plan: DemoPlan) -> None:
             flag = "--quick" if recorded.get("name") == "quick" else "no --quick"
             msg = f"{folder} holds a {recorded.get('name')!r} demo; rerun with {flag} or use another --out"
             raise DemoError(msg)
+        recorded_starts = recorded.get("starts", "origin")
+        if recorded_starts != plan.starts:
+            msg = f"{folder} holds a demo with --starts {recorded_starts}; rerun with it or use another --out"
+            raise DemoError(msg)
         return
     if folder.is_dir() and any(p.name not in (MARKER_FOLDER,) for p in folder.iterdir()):
         msg = f"{folder} exists, is not empty and is no demo folder; use another --out"
@@ -810,12 +820,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--progress", action="store_true", help="progress bars even when stderr is no terminal"
     )
+    parser.add_argument(
+        "--starts",
+        choices=("origin", "spread"),
+        default="origin",
+        help="where person episodes start on their paths (enavi-sim --starts; spread includes turns)",
+    )
     parser.add_argument("--list", action="store_true", help="list the stages and which are done, then exit")
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if args.threads < 1:
         msg = f"--threads {args.threads}: must be at least 1"
         raise DemoError(msg)
-    plan = PLANS["quick" if args.quick else "default"]
+    plan = dataclasses.replace(PLANS["quick" if args.quick else "default"], starts=args.starts)
     settings = DemoSettings(
         plan=plan,
         threads=args.threads,
