@@ -22,14 +22,21 @@ fit minimises the same MAE the evaluation reports.
 
 Detectors: ``hog`` (OpenCV 4's HOG + linear SVM people detector, offline), ``yolo``
 (ultralytics YOLOv8n, where its weight file exists; offline without it, a one-line error) and
-``oracle`` (the simulator's ground truth ``ground_truth/person_bbox_px`` and ``person_visible``,
-which tests the control part alone).
+``oracle`` (the simulator's ground truth, which tests the control part alone). Offline the oracle
+reads the episode file's ``ground_truth/person_bbox_px`` and ``person_visible``; online (the
+policy node's baseline backend) it reads enavi-sim-node's ``enavi_msgs/PersonTruth`` of the same
+frame, paired with the observation by stamp (:class:`TruthBoxes`), and maps the box to output
+pixels with the function enavi-convert uses (:func:`enavi_sync.rgb.event_box_to_output`), so both
+see the same box. It exists in simulation only: an observation without its frame's truth (a
+robot has none) gets no action, never an older frame's box, and the policy node stops the robot.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -40,6 +47,7 @@ import numpy.typing as npt
 
 from enavi_policy.errors import PolicyError
 from enavi_sync import episode_file as ef
+from enavi_sync.rgb import event_box_to_output
 
 __all__ = [
     "DETECTORS",
@@ -52,6 +60,7 @@ __all__ = [
     "OracleDetector",
     "PidFeatures",
     "PidGains",
+    "TruthBoxes",
     "YoloDetector",
     "detect_episode",
     "make_detector",
@@ -105,6 +114,59 @@ class OracleDetector:
             visible = np.asarray(episode[GT_PERSON_VISIBLE][:], dtype=bool)
             boxes[~visible] = np.nan
         return boxes
+
+
+class TruthBoxes:
+    """The simulator's person box per frame, by frame stamp: the oracle detector online.
+
+    Filled from enavi-sim-node's ``enavi_msgs/PersonTruth`` messages (by the policy node's
+    executor thread) and read by the inference thread, hence the lock. A box is handed out only
+    for the exact stamp it was published with, so an observation is never paired with another
+    frame's box. The newest ``capacity`` frames are kept.
+    """
+
+    def __init__(self, capacity: int = 300) -> None:
+        self._lock = threading.Lock()
+        self._boxes: collections.OrderedDict[int, tuple[bool, npt.NDArray[np.float64], tuple[int, int]]] = (
+            collections.OrderedDict()
+        )
+        self._capacity = capacity
+        self.received = 0
+        """Truth messages taken so far."""
+
+    def put(
+        self, stamp_ns: int, visible: bool, bbox_event_px: npt.ArrayLike, event_size: tuple[int, int]
+    ) -> None:
+        """One frame's truth: ``bbox_event_px`` (x0, y0, x1, y1) on a sensor of ``event_size`` (w, h)."""
+        box = np.asarray(bbox_event_px, dtype=np.float64).reshape(4).copy()
+        with self._lock:
+            self._boxes[int(stamp_ns)] = (bool(visible), box, (int(event_size[0]), int(event_size[1])))
+            self._boxes.move_to_end(int(stamp_ns))
+            while len(self._boxes) > self._capacity:
+                self._boxes.popitem(last=False)
+            self.received += 1
+
+    def box_at(self, stamp_ns: int, output_size: tuple[int, int]) -> npt.NDArray[np.float64]:
+        """The person's box in output pixels (``output_size`` (w, h)) for the frame stamped ``stamp_ns``.
+
+        NaN where the person is not visible.
+
+        Raises:
+            PolicyError: no truth was received for that frame.
+        """
+        with self._lock:
+            entry = self._boxes.get(int(stamp_ns))
+        if entry is None:
+            msg = (
+                f"oracle: no ground truth for the observation stamped {stamp_ns * 1e-9:.3f} s (the oracle "
+                "detector runs only beside enavi-sim-node, which publishes /enavi_sim/person_truth); "
+                "not driving on it"
+            )
+            raise PolicyError(msg)
+        visible, box, event_size = entry
+        if not visible or not np.isfinite(box).all():
+            return np.full(4, np.nan)
+        return event_box_to_output(box, event_size, output_size)
 
 
 class HogDetector:
@@ -487,33 +549,43 @@ def load_gains(path: Path | str) -> PidGains:
 class BaselineRunner:
     """The detector+PID baseline as a model the policy node can run (its ``baseline`` backend).
 
-    ``predict_at(rgb, events, stamp_ns)`` detects the person in the observation's RGB image and
-    steps :class:`OnlinePid` at the observation's stamp. It keeps state between observations, so
-    one runner serves one stream.
+    ``predict_at(rgb, events, stamp_ns)`` finds the person in the observation (the detector on its
+    RGB image; the oracle: the simulator's box for the frame with that stamp, from :attr:`truth`)
+    and steps :class:`OnlinePid` at the observation's stamp. It keeps state between observations,
+    so one runner serves one stream.
 
     Args:
         gains_path: an ``enavi-eval`` report (folder or ``report.json``) or a gains JSON file.
-        detector: ``hog`` or ``yolo`` (the oracle needs ground truth, which a robot does not have).
+        detector: ``hog``, ``yolo`` or ``oracle`` (simulation only: the policy node feeds
+            :attr:`truth` from enavi-sim-node's ``/enavi_sim/person_truth``; without it every
+            observation is refused, and the robot stays stopped).
         yolo_weights: the YOLO weight file (detector ``yolo``).
     """
 
     modality = "rgb"
     input_hw: tuple[int, int] | None = None
+    BOXES_KEPT = 120_000
+    """Most ``(stamp_ns, box)`` pairs :attr:`boxes_seen` keeps (over an hour at 30 Hz)."""
 
     def __init__(
         self, gains_path: Path | str, *, detector: str = "hog", yolo_weights: Path | str = "yolov8n.pt"
     ) -> None:
-        if detector == "oracle":
-            msg = (
-                "detector oracle needs the simulator's ground truth, which observations do not carry; "
-                "use hog or yolo"
-            )
-            raise PolicyError(msg)
         self.gains = load_gains(gains_path)
-        made = make_detector(detector, yolo_weights=yolo_weights)
-        assert isinstance(made, HogDetector | YoloDetector)
-        self.detector: HogDetector | YoloDetector = made
+        self.detector_name = detector
+        self.truth: TruthBoxes | None = None
+        """The oracle's boxes by frame stamp (detector ``oracle``; None otherwise)."""
+        self.detector: HogDetector | YoloDetector | None = None
+        if detector == "oracle":
+            self.truth = TruthBoxes()
+        else:
+            made = make_detector(detector, yolo_weights=yolo_weights)
+            assert isinstance(made, HogDetector | YoloDetector)
+            self.detector = made
         self.pid = OnlinePid(self.gains)
+        self.boxes_seen: collections.deque[tuple[int, npt.NDArray[np.float64]]] = collections.deque(
+            maxlen=self.BOXES_KEPT
+        )
+        """``(stamp_ns, box in output pixels)`` per observation answered (NaN: nobody found)."""
         self._first_stamp_ns: int | None = None
         self._last_stamp_ns: int | None = None
         self.description = f"{Path(gains_path).name} (baseline, {detector} + PID)"
@@ -521,16 +593,26 @@ class BaselineRunner:
     def predict_at(
         self, rgb: npt.NDArray[np.uint8] | None, events: npt.NDArray[np.uint16] | None, stamp_ns: int
     ) -> npt.NDArray[np.float32]:
-        """The action for the observation stamped ``stamp_ns`` (ns)."""
+        """The action for the observation stamped ``stamp_ns`` (ns).
+
+        Raises:
+            PolicyError: no RGB image, or (oracle) no ground truth for this frame.
+        """
         if rgb is None:
             msg = "the baseline needs the observation's RGB image"
             raise PolicyError(msg)
+        width, height = int(rgb.shape[1]), int(rgb.shape[0])
+        if self.truth is not None:
+            box = self.truth.box_at(stamp_ns, (width, height))
+        else:
+            assert self.detector is not None
+            box = self.detector.detect(rgb)
         if self._first_stamp_ns is None:
             self._first_stamp_ns = stamp_ns
         self._last_stamp_ns = stamp_ns
-        box = self.detector.detect(rgb)
+        self.boxes_seen.append((int(stamp_ns), box))
         t_s = (stamp_ns - self._first_stamp_ns) * 1e-9
-        return self.pid.step(box, t_s, int(rgb.shape[1]), int(rgb.shape[0]))
+        return self.pid.step(box, t_s, width, height)
 
     def predict(
         self, rgb: npt.NDArray[np.uint8] | None, events: npt.NDArray[np.uint16] | None

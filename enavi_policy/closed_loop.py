@@ -4,7 +4,7 @@ r"""``enavi-closed-loop``: a policy (or the detector+PID baseline) drives the sy
 
     enavi-closed-loop --model CKPT_DIR|MODEL.onnx | --baseline GAINS | --expert \
         [--map office_a] [--path P1] [--subject S1] [--light normal|low] [--duration-s 20] [--seed 0] \
-        [--detector hog|yolo] [--yolo-weights FILE] [--params SYNC.yaml] [--policy-params POLICY.yaml] \
+        [--detector hog|yolo|oracle] [--yolo-weights FILE] [--params SYNC.yaml] [--policy-params POLICY.yaml] \
         [--json FILE] [--overwrite] [--domain-id N]
 
 One process, a private ROS context (no discovery beyond the process, as enavi-replay's), one
@@ -21,8 +21,13 @@ The baseline is a backend of the policy node (``backend: baseline``: the detecto
 observation's RGB image, then the PID controllers of :mod:`enavi_policy.baseline`, stepped per
 observation by :class:`~enavi_policy.baseline.OnlinePid`, with gains from an ``enavi-eval``
 report or a JSON file), so it drives through the same clamps, acceleration limits and timeouts
-as the policies. ``--expert`` is the reference: the simulated teleoperator drives the same
-episode (no sensors, no ROS).
+as the policies. ``--detector oracle`` gives the baseline the simulator's ground truth instead of
+a detector: enavi-sim-node publishes each frame's person box (``/enavi_sim/person_truth``,
+``enavi_msgs/PersonTruth``, stamped with the frame's stamp) and the policy node's baseline backend
+pairs it with the observation of the same stamp, in the output pixels that enavi-eval's offline
+oracle reads from ``ground_truth/person_bbox_px`` (the same function maps both), so the control
+part is judged alone, with a detector that never misses. ``--expert`` is the reference: the
+simulated teleoperator drives the same episode (no sensors, no ROS).
 
 Printed (and written with ``--json``): the final ``enavi_msgs/FollowingMetrics`` of the run
 (time with the person in view, distance kept, losses, collisions, distance travelled, path
@@ -115,6 +120,9 @@ class ClosedLoopResult:
         lost: messages lost between the nodes (best-effort topics), per kind; the world went on.
         answer_timeouts: frames the world went on without the policy's answer (none in 60 s).
         wall_s: the run's duration.
+        baseline_boxes: the baseline's person box per observation it answered, ``{"stamp_ns",
+            "box_px": [x0, y0, x1, y1] in output pixels, NaN (null in JSON) when nobody was
+            found}``; empty for a policy.
     """
 
     episode: dict[str, Any]
@@ -128,6 +136,7 @@ class ClosedLoopResult:
     lost: dict[str, int]
     answer_timeouts: int
     wall_s: float
+    baseline_boxes: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         """The result as a JSON-ready mapping (NaN as null)."""
@@ -154,6 +163,22 @@ class ClosedLoopResult:
                 + (f"; lost in transport {self.lost}" if any(self.lost.values()) else "")
                 + (f"; {self.answer_timeouts} frames unanswered" if self.answer_timeouts else ""),
             ]
+            + (
+                [
+                    f"baseline: person found in {self.detections()} of {len(self.baseline_boxes)} "
+                    "observations"
+                ]
+                if self.driver["kind"] == "baseline"
+                else []
+            )
+        )
+
+    def detections(self) -> int:
+        """Observations in which the baseline found the person."""
+        return sum(
+            1
+            for item in self.baseline_boxes
+            if all(v is not None and math.isfinite(v) for v in item["box_px"])
         )
 
 
@@ -180,7 +205,7 @@ def run_closed_loop(
         model: an exported ``.onnx`` file or a checkpoint folder.
         baseline: an ``enavi-eval`` report (folder or ``report.json``) or gains JSON (instead of
             ``model``).
-        detector: the baseline's detector, ``hog`` or ``yolo``.
+        detector: the baseline's detector, ``hog``, ``yolo`` or ``oracle`` (the simulator's truth).
         yolo_weights: the YOLO weight file.
         params: the sync node's parameters file (None: its defaults).
         policy_params: the policy node's parameters file (None: its defaults and
@@ -234,6 +259,10 @@ def run_closed_loop(
                 "zeros": nodes.policy.counters["zeros_published"],
             }
             description = nodes.policy.runner.description
+            boxes = [
+                {"stamp_ns": stamp_ns, "box_px": [float(v) for v in box]}
+                for stamp_ns, box in getattr(nodes.policy.runner, "boxes_seen", ())
+            ]
             lost, answer_timeouts = dict(nodes.gate.lost), nodes.gate.answer_timeouts
         finally:
             for node in reversed(nodes.all):
@@ -260,6 +289,7 @@ def run_closed_loop(
         lost=lost,
         answer_timeouts=answer_timeouts,
         wall_s=time.monotonic() - started,
+        baseline_boxes=boxes,
     )
 
 
@@ -373,7 +403,9 @@ class _PipelineGate:
         self.policy = policy
         self.sim: Any = None
         self.armed = False
-        self.lost: dict[str, int] = dict.fromkeys(("events", "image", "odom", "observations"), 0)
+        self.lost: dict[str, int] = dict.fromkeys(
+            ("events", "image", "odom", "observations", "person_truth"), 0
+        )
         """Messages given up on, per kind."""
         self.answer_timeouts = 0
         """Frames the world went on without the policy's answer."""
@@ -429,6 +461,12 @@ class _PipelineGate:
             - self.policy.counters["observations_received"]
             - self.lost["observations"]
         )
+        if getattr(self.policy.runner, "truth", None) is not None:  # the oracle waits for its truth
+            missing["person_truth"] = (
+                published["person_truth"]
+                - self.policy.counters["oracle_truths_received"]
+                - self.lost["person_truth"]
+            )
         return missing
 
     def _unanswered(self) -> int:
@@ -491,7 +529,10 @@ def _parser() -> argparse.ArgumentParser:
         "--expert", action="store_true", help="the reference: the simulated teleoperator drives (no ROS)"
     )
     parser.add_argument(
-        "--detector", default="hog", choices=("hog", "yolo"), help="the baseline's detector (default hog)"
+        "--detector",
+        default="hog",
+        choices=("hog", "yolo", "oracle"),
+        help="the baseline's detector (default hog; oracle: the simulator's ground-truth box)",
     )
     parser.add_argument("--yolo-weights", type=Path, default=Path("yolov8n.pt"), help="YOLO weight file")
     parser.add_argument("--map", default="office_a", help="map (default office_a)")

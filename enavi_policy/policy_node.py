@@ -12,7 +12,13 @@ brackets; QoS as in docs/CONTRACTS.md):
   with ``stamped``), reliable depth 10;
 - publishes ``/diagnostics``, ``diagnostic_msgs/DiagnosticArray``, every ``diagnostics_period_s``:
   mode, counters, inference time and observation->publish latency percentiles;
-- serves ``~/enable`` (``/enavi_policy_node/enable``), ``std_srvs/SetBool``.
+- serves ``~/enable`` (``/enavi_policy_node/enable``), ``std_srvs/SetBool``;
+- with ``backend: baseline`` and ``baseline_detector: oracle`` (simulation only), subscribes
+  ``/enavi_sim/person_truth`` [``oracle_truth_topic``], ``enavi_msgs/PersonTruth``, reliable depth
+  30: enavi-sim-node's person box per frame, which the oracle pairs with the observation of the
+  same stamp (:class:`enavi_policy.baseline.TruthBoxes`). An observation whose frame has no truth
+  (on a robot: all of them) is refused as an inference error, so no action comes from it and the
+  timer sends zeros; the oracle never reuses an older frame's box.
 
 What is published when is decided by :class:`enavi_policy.command_shaping.PolicyCommandCore`
 (its module docstring has the rules). This module converts messages and runs the model.
@@ -45,7 +51,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from enavi_msgs.msg import SyncedObservation
+from enavi_msgs.msg import PersonTruth, SyncedObservation
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.clock import Clock
 from rclpy.clock_type import ClockType
@@ -71,6 +77,10 @@ from enavi_teleop.node import COMMAND_QOS, velocity_message  # one command QoS f
 
 __all__ = ["PolicyAnswer", "PolicyNode", "PolicyNodeConfig", "main"]
 
+ORACLE_TRUTH_QOS = QoSProfile(
+    depth=30, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST
+)
+"""enavi-sim-node's ground truth, as the oracle reads it (its publisher's profile)."""
 TELEOP_STATE_QOS = QoSProfile(
     depth=1,
     reliability=ReliabilityPolicy.RELIABLE,
@@ -99,7 +109,14 @@ class PolicyNodeConfig:
         choices=("auto", "onnx", "torch", "baseline"),
     )
     baseline_detector: str = parameter(
-        "hog", "backend baseline: the person detector, hog or yolo", choices=("hog", "yolo")
+        "hog",
+        "backend baseline: the person detector, hog, yolo, or oracle (simulation only: the "
+        "person box from enavi-sim-node's ground truth)",
+        choices=("hog", "yolo", "oracle"),
+    )
+    oracle_truth_topic: str = parameter(
+        "/enavi_sim/person_truth",
+        "baseline_detector oracle: enavi-sim-node's per-frame ground truth (enavi_msgs/PersonTruth)",
     )
     yolo_weights: str = parameter("yolov8n.pt", "backend baseline with detector yolo: the weight file")
     providers: tuple[str, ...] = parameter(
@@ -132,7 +149,7 @@ class PolicyNodeConfig:
     def __post_init__(self) -> None:
         """Refuse values out of range and empty topic names."""
         check_parameters(self, PolicyNodeError)
-        for name in ("observation_topic", "velocity_topic", "teleop_active_topic"):
+        for name in ("observation_topic", "velocity_topic", "teleop_active_topic", "oracle_truth_topic"):
             if not getattr(self, name).strip():
                 msg = f"parameter {name} = '': must name a topic"
                 raise PolicyNodeError(msg)
@@ -322,6 +339,7 @@ class PolicyNode(Node):
                 "inference_errors",
                 "commands_published",
                 "zeros_published",
+                "oracle_truths_received",
             ),
             0,
         )
@@ -346,6 +364,16 @@ class PolicyNode(Node):
             SyncedObservation, wiring.observation_topic, self._on_observation, observation_qos
         )
         self.create_subscription(Bool, wiring.teleop_active_topic, self._on_teleop_state, TELEOP_STATE_QOS)
+        self._truth = getattr(runner, "truth", None)  # the baseline's oracle: fed from the simulator
+        if self._truth is not None:
+            self.create_subscription(
+                PersonTruth, wiring.oracle_truth_topic, self._on_person_truth, ORACLE_TRUTH_QOS
+            )
+            self.get_logger().warning(
+                f"baseline detector oracle: the person box comes from {wiring.oracle_truth_topic} "
+                "(enavi-sim-node's ground truth); observations without it are refused and the robot "
+                "is not driven"
+            )
         self.create_service(SetBool, "~/enable", self._on_enable)
         self.create_timer(self.config.period_s, self._on_timer, clock=self._timing_clock)
         self.create_timer(wiring.diagnostics_period_s, self._publish_diagnostics, clock=self._timing_clock)
@@ -424,6 +452,16 @@ class PolicyNode(Node):
             self._answer_listener(
                 PolicyAnswer(result.stamp_ns, result.action, command, result.inference_s, latency_s)
             )
+
+    def _on_person_truth(self, message: PersonTruth) -> None:
+        assert self._truth is not None
+        self._truth.put(
+            Time.from_msg(message.header.stamp).nanoseconds,
+            bool(message.visible),
+            np.asarray(message.bbox_event_px, dtype=np.float64),
+            (int(message.event_width), int(message.event_height)),
+        )
+        self.counters["oracle_truths_received"] += 1
 
     def _on_teleop_state(self, message: Bool) -> None:
         self.core.on_teleop_state(bool(message.data), self._now_s())

@@ -306,7 +306,8 @@ def load_runner(
         spin_wait: whether ONNX Runtime's threads spin between operators.
         tensorrt_cache_dir: TensorRT engine cache folder (ONNX backend).
         torch_device: torch device (torch backend).
-        baseline_detector: ``hog`` or ``yolo`` (baseline backend).
+        baseline_detector: ``hog``, ``yolo`` or ``oracle`` (baseline backend; the oracle is
+            fed by the policy node from enavi-sim-node's ground truth).
         yolo_weights: the YOLO weight file (baseline backend with ``yolo``).
 
     Returns:

@@ -32,6 +32,7 @@ __all__ = [
     "image",
     "joy",
     "odometry",
+    "person_truth",
     "twist",
 ]
 
@@ -237,3 +238,20 @@ def following_metrics(
         finished=finished,
     )
     return _serialise(message, "enavi_msgs/msg/FollowingMetrics")
+
+
+def person_truth(stamp_ns: int, truth: Any, event_width: int, event_height: int) -> bytes:
+    """An ``enavi_msgs/PersonTruth`` of one frame (``truth``: its :class:`enavi_sim.world.FrameTruth`).
+
+    Stamped with the frame's image stamp, so that it pairs with the frame's observation.
+    """
+    message = _store().types["enavi_msgs/msg/PersonTruth"](
+        header=_header(stamp_ns, EVENT_FRAME_ID),
+        visible=bool(truth.person_visible),
+        bbox_event_px=np.asarray(truth.person_bbox_event_px, dtype=np.float64).reshape(4),
+        event_width=int(event_width),
+        event_height=int(event_height),
+        distance_m=float(truth.person_distance_m),
+        bearing_rad=float(truth.person_bearing_rad),
+    )
+    return _serialise(message, "enavi_msgs/msg/PersonTruth")

@@ -4,7 +4,15 @@ The node runs one :class:`enavi_sim.world.World` episode with no expert: it publ
 robot's drivers would (``/event_camera/events``, ``/image_raw``, ``/camera_info``, ``/odom``,
 with the robot's types and QoS) and ``/clock``, and drives the base with the Twists arriving on
 ``/commands/velocity`` (the base stops after ``cmd_timeout_s`` without one, as the Kobuki does).
-Nodes under test run with ``use_sim_time: true``.
+Nodes under test run with ``use_sim_time: true``. With ``expert_drives: true`` the simulated
+teleoperator drives instead (commands are ignored): the live stream of the episode enavi-sim would
+write for the same parameters, frame for frame.
+
+Ground truth, for the simulator only: with each published RGB frame, ``~/person_truth``
+(``/enavi_sim/person_truth``, ``enavi_msgs/PersonTruth``, reliable) says where the person is (the
+box in event-sensor pixels, as the episode's ``enavi_ground_truth.npz`` records it), stamped with
+the frame's image stamp. The detector+PID baseline's ``oracle`` detector reads it
+(enavi-policy-node, ``baseline_detector: oracle``); a robot has no such topic.
 
 Pacing (``real_time_factor``): 0 runs as fast as the machine allows, 1.0 in real time, 0.5 at half
 speed. ``wait_for_command_s`` > 0 makes a fast run lock-step with the driver under test: after
@@ -32,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from enavi_msgs.msg import FollowingMetrics
+from enavi_msgs.msg import FollowingMetrics, PersonTruth
 from event_camera_msgs.msg import EventPacket
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -93,6 +101,7 @@ class SimNodeConfig:
         metrics_period_s: simulated time between metrics messages.
         metrics_file: where the final metrics are written as YAML at exit (empty: nowhere).
         threads: compute threads.
+        expert_drives: the simulated teleoperator drives (commands are ignored).
     """
 
     map: str = parameter(
@@ -134,6 +143,9 @@ class SimNodeConfig:
         "", "write the final following metrics here as YAML at exit (empty: nowhere)"
     )
     threads: int = parameter(1, "compute threads (1 is best on a shared machine)", minimum=1, maximum=64)
+    expert_drives: bool = parameter(
+        False, "the simulated teleoperator drives, as in enavi-sim's episodes (commands are ignored)"
+    )
 
     def __post_init__(self) -> None:
         """Fail fast naming the parameter and its value."""
@@ -225,7 +237,9 @@ class SimNode(Node):
         """Messages published so far per topic role (events, image, camera_info, odom)."""
         self._finished_wall_s: float | None = None
         set_threads(self.config.threads)
-        self.world = World(self.config.world(), self.config.episode(), external_driver=True)
+        self.world = World(
+            self.config.world(), self.config.episode(), external_driver=not self.config.expert_drives
+        )
         self._stream = EventStream(self.world.clocks, self.world.rng_transport)
         self._topic_publishers = {
             "events": self.create_publisher(EventPacket, messages.TOPICS["events"].name, _sensor_qos(1000)),
@@ -234,6 +248,8 @@ class SimNode(Node):
                 CameraInfo, messages.TOPICS["camera_info"].name, _sensor_qos(5)
             ),
             "odom": self.create_publisher(Odometry, messages.TOPICS["odom"].name, _reliable_qos(10)),
+            # ground truth (simulator only): each frame's person box, for the baseline's oracle
+            "person_truth": self.create_publisher(PersonTruth, "~/person_truth", _reliable_qos(30)),
         }
         self._clock_publisher = self.create_publisher(Clock, "/clock", _reliable_qos(1))
         self._metrics_publisher = self.create_publisher(
@@ -267,6 +283,8 @@ class SimNode(Node):
         )
 
     def _on_command(self, message: Twist) -> None:
+        if self.config.expert_drives:
+            return
         self.world.command(float(message.linear.x), float(message.angular.z))
         self._commands_seen += 1
 
@@ -372,6 +390,13 @@ class SimNode(Node):
                 clocks.host_ns(frame.stamp_s + delay),
                 "camera_info",
                 messages.camera_info(stamp_ns, world.rig.rgb),
+            )
+            self._add(
+                clocks.host_ns(frame.stamp_s + delay),
+                "person_truth",
+                messages.person_truth(
+                    stamp_ns, frame.truth, world.config.event_width, world.config.event_height
+                ),
             )
         for stamp_s, sample in period.odometry:
             self._add(

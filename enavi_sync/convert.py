@@ -45,6 +45,7 @@ from enavi_sync.episode_source import (
     synchronize_episode,
 )
 from enavi_sync.homography import Calibration, load_calibration
+from enavi_sync.rgb import event_box_to_output
 from enavi_sync.sync_params import SyncError, SyncParams, load_params_file
 from enavi_sync.synchronizer import SyncedFrame, Synchronizer
 
@@ -93,7 +94,9 @@ class EpisodeResult:
     warnings: list[str] = dataclasses.field(default_factory=list)
 
 
-def _ground_truth_row(truth: Any, frame: SyncedFrame, sx: float, sy: float) -> dict[str, Any]:
+def _ground_truth_row(
+    truth: Any, frame: SyncedFrame, event_size: tuple[int, int], output_size: tuple[int, int]
+) -> dict[str, Any]:
     row = truth.row_of(frame.t_host_ns) if truth is not None else -1
     if row < 0:
         return {
@@ -106,16 +109,7 @@ def _ground_truth_row(truth: Any, frame: SyncedFrame, sx: float, sy: float) -> d
     visible = bool(truth.person_visible[row])
     bbox = truth.person_bbox_event_px[row].astype(np.float64)
     if visible and np.all(np.isfinite(bbox)):
-        # Corner pixel centres in sensor pixels -> output pixels (rgb.event_to_output's binning).
-        bbox_out = np.array(
-            [
-                bbox[0] * sx + 0.5 * sx - 0.5,
-                bbox[1] * sy + 0.5 * sy - 0.5,
-                bbox[2] * sx + 0.5 * sx - 0.5,
-                bbox[3] * sy + 0.5 * sy - 0.5,
-            ],
-            np.float32,
-        )
+        bbox_out = event_box_to_output(bbox, event_size, output_size).astype(np.float32)
     else:
         bbox_out = np.full(4, np.nan, np.float32)
     return {
@@ -247,9 +241,8 @@ class _Conversion:
         ground_truth = None
         if truth is not None:
             assert sync.event_size is not None
-            sx = self.params.output_width / sync.event_size[0]
-            sy = self.params.output_height / sync.event_size[1]
-            ground_truth = _ground_truth_row(truth, frame, sx, sy)
+            output_size = (self.params.output_width, self.params.output_height)
+            ground_truth = _ground_truth_row(truth, frame, sync.event_size, output_size)
         writer.append(
             rgb=frame.rgb,
             events=frame.events,

@@ -32,6 +32,7 @@ from enavi_sync.sync_params import SyncError
 __all__ = [
     "SUPPORTED_ENCODINGS",
     "RgbWarper",
+    "event_box_to_output",
     "event_to_output",
     "image_to_rgb",
     "uncalibrated_homography",
@@ -131,6 +132,28 @@ def event_to_output(event_size: tuple[int, int], output_size: tuple[int, int]) -
     sx = output_size[0] / event_size[0]
     sy = output_size[1] / event_size[1]
     return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+
+
+def event_box_to_output(
+    bbox_event_px: npt.ArrayLike, event_size: tuple[int, int], output_size: tuple[int, int]
+) -> npt.NDArray[np.float64]:
+    """A box ``(x0, y0, x1, y1)`` in event-sensor pixels as output pixels (:func:`event_to_output`).
+
+    The corners are pixel centres, mapped as the histogram bins them. This is how the ground truth
+    of simulated episodes reaches the output image, offline (``ground_truth/person_bbox_px`` of
+    enavi-convert) and online (enavi-policy-node's oracle detector), so the two agree. NaN stays NaN.
+    """
+    box = np.asarray(bbox_event_px, dtype=np.float64).reshape(4)
+    sx = output_size[0] / event_size[0]
+    sy = output_size[1] / event_size[1]
+    return np.array(
+        [
+            box[0] * sx + 0.5 * sx - 0.5,
+            box[1] * sy + 0.5 * sy - 0.5,
+            box[2] * sx + 0.5 * sx - 0.5,
+            box[3] * sy + 0.5 * sy - 0.5,
+        ]
+    )
 
 
 def uncalibrated_homography(

@@ -23,3 +23,4 @@
     metrics_period_s: 1.0             # simulated seconds between ~/metrics messages
     metrics_file: ""                  # final metrics as YAML at exit ("": none), e.g. /tmp/run/metrics.yaml
     threads: 1                        # compute threads; 1 is best on a shared machine
+    expert_drives: false              # true: the simulated teleoperator drives (commands ignored)

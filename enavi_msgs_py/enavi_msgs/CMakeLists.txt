@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RecorderStatus.msg"
   "msg/SyncedObservation.msg"
   "msg/FollowingMetrics.msg"
+  "msg/PersonTruth.msg"
   DEPENDENCIES std_msgs sensor_msgs geometry_msgs
 )
 
