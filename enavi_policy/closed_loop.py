@@ -4,8 +4,8 @@ r"""``enavi-closed-loop``: a policy (or the detector+PID baseline) drives the sy
 
     enavi-closed-loop --model CKPT_DIR|MODEL.onnx | --baseline GAINS | --expert \
         [--map office_a] [--path P1] [--subject S1] [--light normal|low] [--duration-s 20] [--seed 0] \
-        [--detector hog|yolo|oracle] [--yolo-weights FILE] [--params SYNC.yaml] [--policy-params POLICY.yaml] \
-        [--json FILE] [--overwrite] [--domain-id N]
+        [--detector hog|yolo|oracle] [--yolo-weights FILE] [--params SYNC.yaml] \
+        [--policy-params POLICY.yaml] [--json FILE] [--overwrite] [--domain-id N]
 
 One process, a private ROS context (no discovery beyond the process, as enavi-replay's), one
 executor, simulation time: ``enavi-sim-node`` (the world, no expert; the episode spec from the
@@ -164,10 +164,7 @@ class ClosedLoopResult:
                 + (f"; {self.answer_timeouts} frames unanswered" if self.answer_timeouts else ""),
             ]
             + (
-                [
-                    f"baseline: person found in {self.detections()} of {len(self.baseline_boxes)} "
-                    "observations"
-                ]
+                [f"baseline: person found in {self.detections()} of {len(self.baseline_boxes)} observations"]
                 if self.driver["kind"] == "baseline"
                 else []
             )

@@ -9,10 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from enavi_policy.baseline import BaselineRunner, OnlinePid, PidGains, load_gains, pid_actions, pid_features
-from enavi_policy.closed_loop import EpisodeSetup, main, run_closed_loop
+from enavi_policy.baseline import (
+    GT_PERSON_BBOX,
+    BaselineRunner,
+    OnlinePid,
+    PidGains,
+    load_gains,
+    pid_actions,
+    pid_features,
+)
+from enavi_policy.closed_loop import EpisodeSetup, expert_metrics, main, run_closed_loop
 from enavi_policy.errors import PolicyError
 from enavi_policy.tiny_onnx import build_tiny_policy
+from enavi_sync import episode_file as ef
 
 SMALL_SIM = {"event_width": 160, "event_height": 90, "rgb_width": 128, "rgb_height": 96}
 GAINS = PidGains(
@@ -27,6 +36,24 @@ GAINS = PidGains(
     v_max_mps=0.7,
     omega_max_rps=1.0,
 )
+
+ORACLE_GAINS = PidGains(  # set by hand: turn towards the box, drive while it looks small (far)
+    kp_omega=1.5,
+    ki_omega=0.0,
+    kd_omega=0.0,
+    kp_v=6.0,
+    ki_v=0.0,
+    kd_v=0.0,
+    height_setpoint=0.95,
+    integral_limit=1.0,
+    v_max_mps=0.7,
+    omega_max_rps=1.0,
+)
+
+
+def _gains_file(path: Path, gains: PidGains) -> Path:
+    path.write_text(json.dumps(dataclasses.asdict(gains)))
+    return path
 
 
 def _constant_model(path: Path, bias_v: float) -> Path:
@@ -147,8 +174,10 @@ def test_baseline_gains_come_from_an_eval_report_or_a_file(tmp_path: Path) -> No
     assert runner.modality == "rgb" and "hog + PID" in runner.description
     blank = np.zeros((180, 320, 3), np.uint8)
     assert runner.predict_at(blank, None, 1_000_000_000).tolist() == [0.0, 0.0]  # nobody seen: stand still
-    with pytest.raises(PolicyError, match="oracle needs the simulator's ground truth"):
-        BaselineRunner(report, detector="oracle")
+    oracle = BaselineRunner(report, detector="oracle")
+    assert oracle.truth is not None and "oracle + PID" in oracle.description
+    with pytest.raises(PolicyError, match=r"no ground truth for the observation stamped 1\.000 s"):
+        oracle.predict_at(blank, None, 1_000_000_000)  # no truth for that frame: no action at all
     with pytest.raises(PolicyError, match="not JSON"):
         (tmp_path / "bad.json").write_text("{")
         load_gains(tmp_path / "bad.json")
@@ -162,3 +191,63 @@ def test_the_expert_reference_drives_the_same_episode_without_ros(tmp_path: Path
     metrics = result["metrics"]
     assert metrics["finished"] and metrics["elapsed_s"] == pytest.approx(3.0, abs=0.05)
     assert metrics["travelled_m"] > 0.5 and metrics["person_in_view_fraction"] > 0.9
+
+
+@pytest.mark.ros
+def test_the_oracle_baseline_follows_the_person_in_closed_loop(tmp_path: Path) -> None:
+    """The simulator's truth box drives the PID through the policy node: the robot goes after the person."""
+    gains = _gains_file(tmp_path / "oracle.json", ORACLE_GAINS)
+    setup = EpisodeSetup(duration_s=3.0)
+    result = run_closed_loop(setup, baseline=gains, detector="oracle", sim_overrides=SMALL_SIM)
+    assert result.driver["kind"] == "baseline" and "oracle + PID" in result.driver["model"]
+    assert result.answered == result.frames and result.answer_timeouts == 0 and not any(result.lost.values())
+    assert (
+        result.detections() == len(result.baseline_boxes) == result.frames
+    )  # it sees the person in every frame
+    metrics = result.metrics
+    assert metrics["travelled_m"] > 1.0  # it follows: the person walks away at about 1 m/s
+    assert metrics["person_in_view_fraction"] > 0.95 and metrics["losses"] == 0 and metrics["collisions"] == 0
+    assert metrics["mean_distance_m"] < 2.6  # standing still it would fall far behind
+
+
+@pytest.mark.ros
+def test_the_online_oracle_box_is_the_offline_one(tmp_path: Path) -> None:
+    """The same episode (the simulated teleoperator driving) written by enavi-sim and converted by
+    enavi-convert, and streamed live by enavi-sim-node through the sync and policy nodes: the box the
+    online oracle steers by equals ``ground_truth/person_bbox_px`` of the same frame (by stamp)."""
+    from enavi_sim.episode import write_episode
+    from enavi_sim.node import SimNodeConfig
+    from enavi_sync.convert import convert_episode
+    from enavi_sync.sync_params import SyncParams
+
+    setup = EpisodeSetup(duration_s=2.0)
+    sim_values = {**dataclasses.asdict(setup), **SMALL_SIM, "expert_drives": True}
+    config = SimNodeConfig(**sim_values)
+    bag = tmp_path / "bags" / config.episode().name
+    write_episode(config.world(), config.episode(), bag)
+    converted = convert_episode(str(bag), str(tmp_path / "data"), SyncParams(), None)
+    assert converted.status == "converted", converted.reason
+    with ef.open_episode(converted.file) as episode:
+        offline = dict(
+            zip(episode[ef.T_HOST_NS][:].tolist(), np.asarray(episode[GT_PERSON_BBOX][:], float), strict=True)
+        )
+    online = run_closed_loop(
+        setup,
+        baseline=_gains_file(tmp_path / "oracle.json", ORACLE_GAINS),
+        detector="oracle",
+        sim_overrides={**SMALL_SIM, "expert_drives": True},
+    )
+    boxes = {item["stamp_ns"]: np.asarray(item["box_px"], float) for item in online.baseline_boxes}
+    common = sorted(set(boxes) & set(offline))
+    # the live sync node holds back the stream's last frame (enavi-replay's note); all others pair up
+    assert len(common) >= len(offline) - 1 >= 30
+    assert np.isfinite(np.stack([offline[s] for s in common])).all()  # the person is in view throughout
+    np.testing.assert_allclose(
+        np.stack([boxes[s] for s in common]), np.stack([offline[s] for s in common]), atol=1e-4
+    )
+    # the world was the teleoperator's, not the baseline's: it drove as the expert reference does
+    expert = expert_metrics(setup, sim_overrides=SMALL_SIM)
+    assert (
+        online.metrics["travelled_m"] == pytest.approx(expert["travelled_m"], abs=1e-9)
+        and expert["travelled_m"] > 0.2
+    )

@@ -56,6 +56,9 @@ def _value_for(field_type: str, counter: itertools.count) -> Any:
         if inner == "uint8":
             return bytes(next(counter) % 256 for _ in range(7))
         return [_value_for(inner, counter) for _ in range(3)]
+    if field_type.endswith("]"):  # a fixed-size array, e.g. double[4]
+        inner, size = field_type[:-1].split("[")
+        return [_value_for(inner, counter) for _ in range(int(size))]
     if field_type in _BASIC_VALUES:
         return _BASIC_VALUES[field_type](next(counter))
     package, name = field_type.split("/")
@@ -81,6 +84,7 @@ def as_plain(value: Any) -> Any:
 def test_message_files_are_the_expected_set() -> None:
     assert OUR_TYPES == [
         "enavi_msgs/msg/FollowingMetrics",
+        "enavi_msgs/msg/PersonTruth",
         "enavi_msgs/msg/RecorderStatus",
         "enavi_msgs/msg/SyncedObservation",
         "enavi_msgs/msg/TopicStatus",

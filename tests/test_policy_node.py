@@ -20,7 +20,7 @@ import yaml
 pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray
-from enavi_msgs.msg import SyncedObservation
+from enavi_msgs.msg import PersonTruth, SyncedObservation
 from geometry_msgs.msg import Twist, TwistStamped
 from message_recorder import Recorder
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -28,7 +28,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
 from enavi_policy.command_shaping import CommandConfig, PolicyCommandError
-from enavi_policy.policy_node import COMMAND_QOS, PolicyNode, PolicyNodeConfig, main
+from enavi_policy.policy_node import COMMAND_QOS, ORACLE_TRUTH_QOS, PolicyNode, PolicyNodeConfig, main
 from enavi_policy.policy_runner import OnnxPolicyRunner, PolicyRunnerError
 from enavi_policy.tiny_onnx import build_tiny_policy, tiny_policy_reference
 from enavi_teleop.node import ACTIVE_QOS, TeleopNode
@@ -400,6 +400,67 @@ def test_observations_of_the_wrong_size_are_refused_and_the_robot_stops(
     assert spin(lambda: policy.counters["observations_rejected"] >= 3 and len(twists.messages) >= 3)
     assert all(m.linear.x == 0.0 for _, m in twists.messages)
     assert "the model takes 32x18" in policy._last_error
+
+
+def test_the_oracle_baseline_drives_only_on_its_frames_ground_truth(
+    make_policy: Callable[..., PolicyNode],
+    make_node: Callable[..., Any],
+    spin: Callable[..., bool],
+    tmp_path: Path,
+) -> None:
+    """Without enavi-sim-node's truth (a robot) the oracle refuses every observation and the robot
+    stays stopped; with the truth of the observation's own frame it drives; it never reuses the
+    truth of an earlier frame."""
+    gains = tmp_path / "gains.json"
+    gains.write_text(
+        '{"kp_omega": 1.0, "ki_omega": 0, "kd_omega": 0, "kp_v": 2.0, "ki_v": 0, "kd_v": 0, '
+        '"height_setpoint": 0.9, "integral_limit": 1.0, "v_max_mps": 0.5, "omega_max_rps": 1.0}'
+    )
+    node = make_node("oracle_rig")
+    twists = Recorder()
+    node.create_subscription(Twist, "commands/velocity", twists, COMMAND_QOS)
+    observations = node.create_publisher(SyncedObservation, "/enavi/observation", SENSOR_QOS)
+    truths = node.create_publisher(PersonTruth, "/enavi_sim/person_truth", ORACLE_TRUTH_QOS)
+    policy = make_policy(
+        model_path=str(gains),
+        backend="baseline",
+        baseline_detector="oracle",
+        require_teleop=False,
+        start_enabled=True,
+        **FAST,
+    )
+    assert spin(lambda: observations.get_subscription_count() >= 1 and truths.get_subscription_count() >= 1)
+    frame = itertools.count(1)
+
+    def publish(*, with_truth: bool) -> None:
+        stamp = node.get_clock().now().to_msg()
+        stamp.nanosec = (stamp.nanosec // 1000) * 1000 + next(frame) % 1000  # a stamp of its own
+        if with_truth:  # on a 64x36 sensor: a box left of centre, 20 of 36 rows tall (the person far)
+            truth = PersonTruth(visible=True, event_width=64, event_height=36, distance_m=3.0)
+            truth.header.stamp = stamp
+            truth.bbox_event_px = [5.0, 0.0, 15.0, 20.0]
+            received = policy.counters["oracle_truths_received"]
+            truths.publish(truth)
+            assert spin(lambda: policy.counters["oracle_truths_received"] == received + 1)
+        observations.publish(observation(RGB, EVENTS, stamp))
+
+    # a robot: observations, no truth. Every one is refused; nothing but zeros goes out.
+    for count in range(1, 6):
+        publish(with_truth=False)
+        assert spin(lambda: policy.counters["inference_errors"] >= count)  # noqa: B023 - used at once
+    assert spin(lambda: len(twists.messages) >= 3)
+    assert all(m.linear.x == 0.0 and m.angular.z == 0.0 for _, m in twists.messages)
+    assert "oracle: no ground truth for the observation stamped" in policy.last_error
+    # the simulator: each observation with its own frame's truth -> forward and turning left
+    for count in range(1, 6):
+        publish(with_truth=True)
+        assert spin(lambda: policy.counters["inferences"] >= count)  # noqa: B023 - used at once
+    assert spin(lambda: any(m.linear.x > 0.1 and m.angular.z > 0.1 for _, m in twists.messages))
+    # the truth stops (a new frame without it): refused, although older frames' truth is still held
+    errors = policy.counters["inference_errors"]
+    publish(with_truth=False)
+    assert spin(lambda: policy.counters["inference_errors"] == errors + 1)
+    assert policy.counters["inferences"] == 5
 
 
 @pytest.mark.parametrize(
