@@ -2,7 +2,8 @@
 # Run: enavi-sim-node --ros-args --params-file params/enavi_sim_node.yaml  (enavi-sim-node --help lists all)
 # Publishes /event_camera/events, /image_raw, /camera_info, /odom (the robot's types and QoS), /clock
 # (sim time: run the nodes under test with use_sim_time:=true) and ~/metrics (/enavi_sim/metrics,
-# enavi_msgs/FollowingMetrics, reliable + transient_local, every metrics_period_s and at the end);
+# enavi_msgs/FollowingMetrics, reliable + transient_local, every metrics_period_s and at the end) and
+# ~/person_truth (/enavi_sim/person_truth, enavi_msgs/PersonTruth: each frame's person box, simulation only);
 # drives the base with geometry_msgs/Twist on command_topic (silence: the base stops after 0.6 s).
 # Exits 0 half a wall second after the final metrics; Ctrl-C/SIGTERM stop it early with the metrics so far.
 /**:

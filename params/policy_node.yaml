@@ -5,7 +5,8 @@
   ros__parameters:
     model_path: ""                 # exported .onnx file (enavi-export --format onnx) or checkpoint folder
     backend: auto                  # auto: a folder -> torch, a file -> onnx; baseline: detector + PID
-    baseline_detector: hog         # backend baseline: hog or yolo (model_path: an enavi-eval report)
+    baseline_detector: hog         # backend baseline: hog or yolo (model_path: an enavi-eval report); oracle: simulation only
+    oracle_truth_topic: /enavi_sim/person_truth   # baseline_detector oracle: enavi-sim-node's ground truth
     yolo_weights: yolov8n.pt
     providers: [cpu]               # Jetson: [tensorrt, cuda, cpu] with onnxruntime-gpu installed
     onnx_threads: 2
