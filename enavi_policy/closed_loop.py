@@ -4,8 +4,8 @@ r"""``enavi-closed-loop``: a policy (or the detector+PID baseline) drives the sy
 
     enavi-closed-loop --model CKPT_DIR|MODEL.onnx | --baseline GAINS | --expert \
         [--map office_a] [--path P1] [--subject S1] [--light normal|low] [--duration-s 20] [--seed 0] \
-        [--detector hog|yolo|oracle] [--yolo-weights FILE] [--params SYNC.yaml] \
-        [--policy-params POLICY.yaml] [--json FILE] [--overwrite] [--domain-id N]
+        [--event-size 640x360] [--rgb-size 400x320] [--detector hog|yolo|oracle] [--yolo-weights FILE] \
+        [--params SYNC.yaml] [--policy-params POLICY.yaml] [--json FILE] [--overwrite] [--domain-id N]
 
 One process, a private ROS context (no discovery beyond the process, as enavi-replay's), one
 executor, simulation time: ``enavi-sim-node`` (the world, no expert; the episode spec from the
@@ -94,7 +94,12 @@ _METRIC_FIELDS = (
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeSetup:
-    """The simulated episode a closed-loop run drives (enavi-sim-node's parameters)."""
+    """The simulated episode a closed-loop run drives (enavi-sim-node's parameters).
+
+    The sensor sizes should be those of the episodes the model was trained on (``enavi-sim
+    --event-size/--rgb-size``): the output image is the same size either way, but the event counts
+    per output pixel and the RGB warp are not.
+    """
 
     map: str = "office_a"
     path: str = "P1"
@@ -102,6 +107,10 @@ class EpisodeSetup:
     lighting: str = "normal"
     duration_s: float = 20.0
     seed: int = 0
+    event_width: int = 640
+    event_height: int = 360
+    rgb_width: int = 400
+    rgb_height: int = 320
 
 
 @dataclasses.dataclass(frozen=True)
@@ -538,6 +547,16 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--light", default="normal", help="lighting: normal or low (default normal)")
     parser.add_argument("--duration-s", type=float, default=20.0, help="simulated seconds (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    parser.add_argument(
+        "--event-size",
+        default="640x360",
+        help="event sensor WxH, as the model's training episodes (enavi-sim --event-size; default 640x360)",
+    )
+    parser.add_argument(
+        "--rgb-size",
+        default="400x320",
+        help="RGB camera WxH, as the model's training episodes (enavi-sim --rgb-size; default 400x320)",
+    )
     add_pipeline_arguments(parser)
     return parser
 
@@ -550,7 +569,13 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.2 <= args.duration_s <= 3600:
         msg = f"--duration-s {args.duration_s}: must be in 0.2..3600"
         raise ReplayError(msg)
-    setup = EpisodeSetup(args.map, args.path, args.subject, args.light, args.duration_s, args.seed)
+    from enavi_sim.cli import parse_size  # noqa: PLC0415 - the simulator's own size syntax (SimError)
+
+    event_size = parse_size(args.event_size, "--event-size")
+    rgb_size = parse_size(args.rgb_size, "--rgb-size")
+    setup = EpisodeSetup(
+        args.map, args.path, args.subject, args.light, args.duration_s, args.seed, *event_size, *rgb_size
+    )
     if args.expert:
         started = time.monotonic()
         metrics = expert_metrics(setup)

@@ -115,6 +115,10 @@ def test_enavi_closed_loop_drives_with_the_baseline_and_writes_json(
         "lighting": "low",
         "duration_s": 1.0,
         "seed": 3,
+        "event_width": 640,
+        "event_height": 360,
+        "rgb_width": 400,
+        "rgb_height": 320,
     }
     # HOG is slow: when a step releases two frames at once, the first answer may be overtaken
     # by the second before the executor takes it (counted as superseded, not answered).
@@ -141,6 +145,8 @@ def test_enavi_closed_loop_refuses_bad_input_in_one_line(
         (["--baseline", str(not_gains)], "no detector+PID gains in it"),
         (["--model", str(model), "--params", str(tmp_path / "none.yaml")], "none.yaml: no such file"),
         (["--model", str(model), "--duration-s", "0"], "--duration-s 0.0"),
+        (["--model", str(model), "--event-size", "640"], "--event-size '640': expected WIDTHxHEIGHT"),
+        (["--model", str(model), "--rgb-size", "8x8"], "parameter rgb_width = 8: must be >="),
     ]
     for argv, reason in cases:
         assert main(argv) == 1, argv
