@@ -131,8 +131,6 @@ class TruthBoxes:
             collections.OrderedDict()
         )
         self._capacity = capacity
-        self.received = 0
-        """Truth messages taken so far."""
 
     def put(
         self, stamp_ns: int, visible: bool, bbox_event_px: npt.ArrayLike, event_size: tuple[int, int]
@@ -144,7 +142,6 @@ class TruthBoxes:
             self._boxes.move_to_end(int(stamp_ns))
             while len(self._boxes) > self._capacity:
                 self._boxes.popitem(last=False)
-            self.received += 1
 
     def box_at(self, stamp_ns: int, output_size: tuple[int, int]) -> npt.NDArray[np.float64]:
         """The person's box in output pixels (``output_size`` (w, h)) for the frame stamped ``stamp_ns``.
