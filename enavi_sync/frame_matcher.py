@@ -31,7 +31,7 @@ transfer and jitter, a few to a few tens of ms):
   ``n > max_interpolated_periods`` (or too few edges to know the period): a host-time window.
   A late frame's latency does not enter the median: a stalled driver that hands over frames
   late must not move the estimate that the frames after the stall are matched with.
-- **Relock.** After ``_RELOCK_AFTER`` consecutive frames that the latency estimate did not match
+- **Relock.** After 8 consecutive frames (``_RELOCK_AFTER``) that the latency estimate did not match
   to an edge within the tolerance (late, interpolated, host-time, duplicate), the estimate is
   taken as wrong (a stall of the camera or its driver while the clock map moved, a changed
   exposure) and found again as for the first frame: the latest edge at least
