@@ -7,6 +7,7 @@ finished but empty.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -16,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from enavi_policy import demo
 from enavi_policy.stages import MARKER_FOLDER, Stage, StageError, run_stages
@@ -187,6 +189,32 @@ def test_a_folder_of_the_other_plan_or_no_demo_is_refused(
         f"enavi-demo: {other} exists, is not empty and is no demo folder; use another --out"
     )
     assert (other / "thesis.pdf").read_text() == "not a demo"
+
+
+@pytest.mark.slow
+def test_a_folder_made_with_other_starts_is_refused_and_spread_reaches_the_simulator(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "demo"
+    _finished_but_empty(folder, demo.PLANS["quick"], stages=1)  # recorded without starts: origin
+    assert demo.main(["--quick", "--starts", "spread", "--out", str(folder)]) == 1
+    assert capsys.readouterr().err.strip() == (
+        f"enavi-demo: {folder} holds a demo with --starts origin; rerun with it or use another --out"
+    )
+    spread = dataclasses.replace(demo.PLANS["quick"], starts="spread")
+    assert spread.fingerprint() != demo.PLANS["quick"].fingerprint()  # no marker carries over
+    stages = demo.build_stages(_settings(spread), list)
+    simulate = tmp_path / "spread"
+    simulate.mkdir()
+    assert stages[0].name == "simulate-train-map"
+    stages[0].run(simulate)  # 8 episodes of 3 s
+    sidecars = sorted((simulate / demo.BAGS_TRAIN).glob("*/enavi_episode.yaml"))
+    fractions = [yaml.safe_load(p.read_text())["parameters"]["episode"]["start_fraction"] for p in sidecars]
+    assert (
+        len(fractions) >= 2
+        and sorted(fractions)[0] == 0.0
+        and all(0.0 < f < 1.0 for f in sorted(fractions)[1:])
+    )
 
 
 def test_list_shows_what_is_done(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
