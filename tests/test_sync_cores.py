@@ -99,12 +99,18 @@ class _Scenario:
     """Trigger edges every period, frames stamped latency + jitter after their edge."""
 
     def __init__(
-        self, frames: int = 120, latency_us: int = 21_000, seed: int = 0, stall: tuple[int, int] | None = None
+        self,
+        frames: int = 120,
+        latency_us: int = 21_000,
+        seed: int = 0,
+        stall: tuple[int, int] | None = None,
+        stall_packets: bool = True,
     ) -> None:
         rng = np.random.default_rng(seed)
         self.edges_us = 7_000_000 + PERIOD_US * np.arange(frames, dtype=np.int64)
         jitter_ns = rng.integers(-1_500_000, 1_500_000, frames)
         self.stall = stall
+        self.stall_packets = stall_packets
         self.frame_ns = (
             _true_host_ns(self.edges_us)
             + latency_us * 1000
@@ -116,9 +122,9 @@ class _Scenario:
     def stall_ns(self, t_us: int) -> int:
         """Extra delay of every stamp taken at sensor time ``t_us``.
 
-        ``stall = (start_us, delay_ms)``: at ``start_us`` the camera drivers (events and frames alike)
-        stall for ``delay_ms``, then hand over what they held as fast as they can, catching up at
-        half real time (a publisher that fell behind and bursts).
+        ``stall = (start_us, delay_ms)``: at ``start_us`` the camera drivers (the RGB driver alone
+        with ``stall_packets`` false) stall for ``delay_ms``, then hand over what they held as fast
+        as they can, catching up at half real time (a publisher that fell behind and bursts).
         """
         if self.stall is None or t_us < self.stall[0]:
             return 0
@@ -135,7 +141,9 @@ class _Scenario:
         edges = [(int(t), i) for i, t in enumerate(self.edges_us) if i not in drop_edges]
         frames = [(int(h), i) for i, h in enumerate(self.frame_ns) if i not in drop_frames]
         for t in range(int(self.edges_us[0]) - 50_000, t_end, step_us):
-            self.clock.add(t, int(_true_host_ns(t)) + 200_000 + self.stall_ns(t))
+            self.clock.add(
+                t, int(_true_host_ns(t)) + 200_000 + (self.stall_ns(t) if self.stall_packets else 0)
+            )
             fit = self.clock.fit
             while edges and edges[0][0] <= t:
                 edge_t, _ = edges.pop(0)
@@ -218,13 +226,16 @@ def test_without_triggers_windows_come_from_host_stamps() -> None:
 
 @pytest.mark.parametrize("stall_delay_ms", [100, 250, 400, 1000])
 @pytest.mark.parametrize("stall_start_s", [-0.1, 5.0])
+@pytest.mark.parametrize("stalled", ["both drivers", "RGB driver"])
 def test_a_driver_stall_costs_the_frames_it_touches_not_the_rest_of_the_stream(
-    stall_start_s: float, stall_delay_ms: int
+    stall_start_s: float, stall_delay_ms: int, stalled: str
 ) -> None:
     # At the stream's start the clock map itself is learnt from the late stamps; mid-stream it
     # resets when the stall exceeds its jump threshold. Either way the matcher must relock.
     start_us = 7_000_000 + round(stall_start_s * 1e6)
-    scenario = _Scenario(frames=600, stall=(start_us, stall_delay_ms))
+    scenario = _Scenario(
+        frames=600, stall=(start_us, stall_delay_ms), stall_packets=stalled == "both drivers"
+    )
     matcher, decisions = scenario.run(match_tolerance_us=14_000)
     recovered_us = start_us + 2 * stall_delay_ms * 1000 + 1_500_000  # caught up, then 1.5 s
     after = [d for d in decisions if scenario.edges_us[d.key] > recovered_us]
