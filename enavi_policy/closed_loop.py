@@ -4,7 +4,8 @@ r"""``enavi-closed-loop``: a policy (or the detector+PID baseline) drives the sy
 
     enavi-closed-loop --model CKPT_DIR|MODEL.onnx | --baseline GAINS | --expert \
         [--map office_a] [--path P1] [--subject S1] [--light normal|low] [--duration-s 20] [--seed 0] \
-        [--event-size 640x360] [--rgb-size 400x320] [--detector hog|yolo|oracle] [--yolo-weights FILE] \
+        [--start-fraction 0] [--event-size 640x360] [--rgb-size 400x320] \
+        [--detector hog|yolo|oracle] [--yolo-weights FILE] \
         [--params SYNC.yaml] [--policy-params POLICY.yaml] [--json FILE] [--overwrite] [--domain-id N]
 
 One process, a private ROS context (no discovery beyond the process, as enavi-replay's), one
@@ -111,6 +112,7 @@ class EpisodeSetup:
     event_height: int = 360
     rgb_width: int = 400
     rgb_height: int = 320
+    start_fraction: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -548,6 +550,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration-s", type=float, default=20.0, help="simulated seconds (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     parser.add_argument(
+        "--start-fraction",
+        type=float,
+        default=0.0,
+        help="where along its path the episode starts, 0..1 (default 0: the path's start, a straight)",
+    )
+    parser.add_argument(
         "--event-size",
         default="640x360",
         help="event sensor WxH, as the model's training episodes (enavi-sim --event-size; default 640x360)",
@@ -569,12 +577,23 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.2 <= args.duration_s <= 3600:
         msg = f"--duration-s {args.duration_s}: must be in 0.2..3600"
         raise ReplayError(msg)
+    if not 0.0 <= args.start_fraction <= 1.0:
+        msg = f"--start-fraction {args.start_fraction}: must be in 0..1"
+        raise ReplayError(msg)
     from enavi_sim.cli import parse_size  # noqa: PLC0415 - the simulator's own size syntax (SimError)
 
     event_size = parse_size(args.event_size, "--event-size")
     rgb_size = parse_size(args.rgb_size, "--rgb-size")
     setup = EpisodeSetup(
-        args.map, args.path, args.subject, args.light, args.duration_s, args.seed, *event_size, *rgb_size
+        args.map,
+        args.path,
+        args.subject,
+        args.light,
+        args.duration_s,
+        args.seed,
+        *event_size,
+        *rgb_size,
+        start_fraction=args.start_fraction,
     )
     if args.expert:
         started = time.monotonic()

@@ -90,6 +90,7 @@ class SimNodeConfig:
         subject: the subject.
         lighting: ``normal`` or ``low``.
         duration_s: simulated time to run.
+        start_fraction: where along the path the episode starts (``EpisodeSpec.start_fraction``).
         seed: episode seed.
         event_width: event sensor width.
         event_height: event sensor height.
@@ -114,6 +115,13 @@ class SimNodeConfig:
     lighting: str = parameter("normal", "light (low: 1/300 of normal)", choices=LIGHTINGS)
     duration_s: float = parameter(
         30.0, "simulated seconds to run, then the final metrics", minimum=0.2, maximum=3600.0
+    )
+    start_fraction: float = parameter(
+        0.0,
+        "where along its path the episode starts (0: the path's start; 1: as far as leaves the person "
+        "the whole episode to walk)",
+        minimum=0.0,
+        maximum=1.0,
     )
     seed: int = parameter(0, "episode seed (same seed, same world)", minimum=0, maximum=2**31 - 1)
     event_width: int = parameter(
@@ -177,6 +185,7 @@ class SimNodeConfig:
             lighting=self.lighting,
             duration_s=self.duration_s,
             seed=self.seed,
+            start_fraction=self.start_fraction,
         )
 
 

@@ -13,6 +13,7 @@
     subject: S1                       # S1 (dark clothes, tall) or S2 (light striped shirt)
     lighting: normal                  # normal or low
     duration_s: 30.0                  # simulated seconds, then final metrics and exit
+    start_fraction: 0.0               # where along the path it starts: 0 its start (a straight), up to 1
     seed: 0
     event_width: 640                  # event sensor (at most 1280x720)
     event_height: 360

@@ -147,6 +147,7 @@ def test_enavi_closed_loop_refuses_bad_input_in_one_line(
         (["--model", str(model), "--duration-s", "0"], "--duration-s 0.0"),
         (["--model", str(model), "--event-size", "640"], "--event-size '640': expected WIDTHxHEIGHT"),
         (["--model", str(model), "--rgb-size", "8x8"], "parameter rgb_width = 8: must be >="),
+        (["--model", str(model), "--start-fraction", "1.5"], "--start-fraction 1.5: must be in 0..1"),
     ]
     for argv, reason in cases:
         assert main(argv) == 1, argv
@@ -197,6 +198,18 @@ def test_the_expert_reference_drives_the_same_episode_without_ros(tmp_path: Path
     metrics = result["metrics"]
     assert metrics["finished"] and metrics["elapsed_s"] == pytest.approx(3.0, abs=0.05)
     assert metrics["travelled_m"] > 0.5 and metrics["person_in_view_fraction"] > 0.9
+
+
+def test_an_episode_can_start_along_its_path(tmp_path: Path) -> None:
+    runs = {}
+    for fraction in ("0", "0.6"):
+        out = tmp_path / f"expert-{fraction}.json"
+        assert main(["--expert", "--duration-s", "2", "--start-fraction", fraction, "--json", str(out)]) == 0
+        runs[fraction] = json.loads(out.read_text())
+    assert runs["0.6"]["episode"]["start_fraction"] == 0.6
+    progress = {k: r["metrics"]["path_progress_fraction"] for k, r in runs.items()}
+    assert progress["0"] < 0.15 < 0.4 < progress["0.6"] < 0.9, progress
+    assert runs["0.6"]["metrics"]["person_in_view_fraction"] > 0.9
 
 
 @pytest.mark.ros
