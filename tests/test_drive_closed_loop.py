@@ -119,6 +119,7 @@ def test_enavi_closed_loop_drives_with_the_baseline_and_writes_json(
         "event_height": 360,
         "rgb_width": 400,
         "rgb_height": 320,
+        "start_fraction": 0.0,
     }
     # HOG is slow: when a step releases two frames at once, the first answer may be overtaken
     # by the second before the executor takes it (counted as superseded, not answered).
