@@ -127,7 +127,7 @@ PLANS = {
         output_height=72,
         split="multi_normal",
         max_epochs=15,
-        patience=4,
+        patience=8,
         batch_size=32,
         closed_loop_duration_s=12.0,
     ),
