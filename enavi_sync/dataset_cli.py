@@ -198,18 +198,24 @@ def event_overlay(rgb: npt.NDArray[np.uint8], events: npt.NDArray[np.uint16]) ->
     return overlay
 
 
+def _frame_count(episode: Any, episode_path: Path, start: int) -> int:
+    """The episode's frame count, refusing an empty episode or a ``start`` outside it."""
+    count = len(episode)
+    if count == 0:
+        msg = f"{episode_path}: the episode has no frames"
+        raise ef.EpisodeError(msg)
+    if not 0 <= start < count:
+        msg = f"--start {start} is outside the episode's {count} frames"
+        raise EnaviError(msg)
+    return count
+
+
 def write_preview(
     episode_path: Path, out: Path, *, frames: int = 8, start: int = 0, step: int = 0, overwrite: bool = False
 ) -> list[int]:
     """Draw the preview PNG of one episode (module docstring); return the frame rows shown."""
     with ef.open_episode(episode_path) as episode:
-        count = len(episode)
-        if count == 0:
-            msg = f"{episode_path}: the episode has no frames"
-            raise ef.EpisodeError(msg)
-        if not 0 <= start < count:
-            msg = f"--start {start} is outside the episode's {count} frames"
-            raise EnaviError(msg)
+        count = _frame_count(episode, episode_path, start)
         step = step or max(1, (count - start) // frames)
         rows = list(range(start, count, step))[:frames]
         rgb = [episode[ef.RGB][row] for row in rows]
@@ -277,23 +283,14 @@ def write_preview_video(
     import cv2  # noqa: PLC0415 - only the video needs OpenCV's writer
 
     with ef.open_episode(episode_path) as episode:
-        count = len(episode)
-        if count == 0:
-            msg = f"{episode_path}: the episode has no frames"
-            raise ef.EpisodeError(msg)
-        if not 0 <= start < count:
-            msg = f"--start {start} is outside the episode's {count} frames"
-            raise EnaviError(msg)
+        count = _frame_count(episode, episode_path, start)
         rows = list(range(start, count, max(1, step)))
         rows = rows[:frames] if frames > 0 else rows
         t_host_ns = episode[ef.T_HOST_NS][:]
         if fps <= 0:
             intervals_s = np.diff(t_host_ns.astype(np.int64)) / 1e9
-            fps = (
-                1.0 / float(np.median(intervals_s))
-                if intervals_s.size and np.median(intervals_s) > 0
-                else 30.0
-            )
+            median_s = float(np.median(intervals_s)) if intervals_s.size else 0.0
+            fps = 1.0 / median_s if median_s > 0 else 30.0
         action = episode[ef.ACTION][:]
         height, width = episode[ef.RGB].shape[1:3]
         size = (2 * width, height + _VIDEO_TEXT_BAND_PX)
