@@ -183,6 +183,7 @@ class FrameMatcher:
         self._edges: collections.deque[Edge] = collections.deque()
         self._frames: collections.deque[_Frame] = collections.deque()
         self._intervals: collections.deque[int] = collections.deque(maxlen=_PERIOD_HISTORY)
+        self._period_us = 0.0  # median of the recent edge intervals (0 before two edges)
         self._latencies: collections.deque[int] = collections.deque(maxlen=_LATENCY_HISTORY)
         self._last_edge_us: int | None = None
         self._last_frame_ns: int | None = None
@@ -206,8 +207,8 @@ class FrameMatcher:
             return False
         if self._last_edge_us is not None:
             self._intervals.append(t_sensor_us - self._last_edge_us)
-        period = float(statistics.median(self._intervals)) if self._intervals else 0.0
-        self._edges.append(Edge(t_sensor_us, int(t_host_ns), fit, period))
+        self._period_us = float(statistics.median(self._intervals)) if self._intervals else 0.0
+        self._edges.append(Edge(t_sensor_us, int(t_host_ns), fit, self._period_us))
         self._last_edge_us = t_sensor_us
         self._any_edge = True
         self.counts.trigger_edges += 1
@@ -360,10 +361,9 @@ class FrameMatcher:
         apart, so an estimate outside it (learnt while the clock map or the stamps were off)
         is relocked.
         """
-        if not self._intervals:
+        if self._period_us <= 0:
             return True
-        period_ns = statistics.median(self._intervals) * 1000
-        return self._latency_min_ns <= latency_ns <= self._latency_min_ns + period_ns
+        return self._latency_min_ns <= latency_ns <= self._latency_min_ns + self._period_us * 1000
 
     def _consume_edges_before(self, index: int) -> None:
         """Drop the ``index`` unused edges that precede the one being used."""
