@@ -44,8 +44,9 @@ from enavi_sync.cli import EnaviError, atomic_output, command
 
 __all__ = ["main", "synthetic_stream"]
 
-REAL_BAG_RELATIVE = Path("evt3") / "event_camera_py_test_events_1"
-TEAM_SHARED_DATA = Path("/work/shared/data")
+# The real recording ships with the repository's tests (tests/data/README.md: origin and licence);
+# an installed copy without the repository next to it needs --bag.
+REAL_BAG_RELATIVE = Path("tests") / "data" / "evt3" / "event_camera_py_test_events_1"
 
 
 def _pin_one_core() -> str:
@@ -217,11 +218,8 @@ def _find_real_bag(explicit: Path | None) -> Path:
     if explicit is not None:
         candidates = [explicit]
     else:
-        configured = os.environ.get("ENAVI_SHARED_DATA")
         here = Path(__file__).resolve().parent
-        candidates = [Path(configured) / REAL_BAG_RELATIVE] if configured else []
-        candidates += [p / "shared" / "data" / REAL_BAG_RELATIVE for p in here.parents]
-        candidates.append(TEAM_SHARED_DATA / REAL_BAG_RELATIVE)
+        candidates = [parent / REAL_BAG_RELATIVE for parent in here.parents]
     for candidate in candidates:
         if (candidate / "metadata.yaml").is_file():
             return candidate
@@ -382,7 +380,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--events", type=int, default=20_000_000, help="synthetic stream size (default 20 M)")
     parser.add_argument("--repeat", type=int, default=5, help="timed rounds; the best counts (default 5)")
     parser.add_argument(
-        "--bag", type=Path, default=None, help="the real EVT3 bag (default: found in shared/data)"
+        "--bag", type=Path, default=None, help="the real EVT3 bag (default: the repository's tests/data)"
     )
     parser.add_argument("--seed", type=int, default=0, help="synthetic stream seed")
     parser.add_argument(

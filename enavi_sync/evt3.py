@@ -14,7 +14,7 @@ The decoder keeps its state between calls: packets start at arbitrary words (ins
 group, before a TIME_LOW, ...), and an odd trailing byte waits for the next call. Splitting a
 stream at any byte gives exactly the result of decoding it whole.
 
-Decoding rules (``../shared/design/EVT3.md``; OpenEB's where it has one):
+Decoding rules (``docs/design/evt3.md``; OpenEB's where it has one):
 
 - Words are 16-bit little-endian; the type is bits 15..12.
 - Everything before the stream's first TIME_HIGH is skipped (counted in ``skipped_words``).

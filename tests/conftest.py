@@ -5,10 +5,9 @@ before anything imports rclpy, so that parallel runs (and child processes a test
 see each other's topics. Each ROS test gets a private ``rclpy.context.Context``; nodes made through
 the ``make_node`` fixture are destroyed and the context shut down afterwards.
 
-Real data: the recordings in ``../shared/data`` (next to the repository) are found through
-``ENAVI_SHARED_DATA``, by walking up from this file, or at the team machines'
-``/work/shared/data``. Tests that need them fail, rather than skip, when they are missing: they
-are part of what proves the decoder right.
+Real data: the recordings in ``tests/data`` (origin, licence and checksums in its README). Tests
+that need them fail, rather than skip, when they are missing: they are part of what proves the
+decoder right.
 """
 
 from __future__ import annotations
@@ -26,38 +25,15 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
 os.environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-TEAM_SHARED_DATA = Path("/work/shared/data")
-
-
-def _find_shared_data() -> Path | None:
-    configured = os.environ.get("ENAVI_SHARED_DATA")
-    if configured:
-        return Path(configured)
-    for parent in [REPO_ROOT, *REPO_ROOT.parents]:
-        candidate = parent / "shared" / "data"
-        if candidate.is_dir():
-            return candidate
-    return TEAM_SHARED_DATA if TEAM_SHARED_DATA.is_dir() else None
+TEST_DATA_DIR = REPO_ROOT / "tests" / "data"
 
 
 @pytest.fixture(scope="session")
-def shared_data_dir() -> Path:
-    """The folder of real recordings (``../shared/data``)."""
-    found = _find_shared_data()
-    if found is None or not found.is_dir():
-        pytest.fail(
-            "real recordings not found: set ENAVI_SHARED_DATA to the shared/data folder "
-            f"(looked above {REPO_ROOT})"
-        )
-    return found
-
-
-@pytest.fixture(scope="session")
-def real_evt3_bag(shared_data_dir: Path) -> Path:
+def real_evt3_bag() -> Path:
     """The real EVT3 rosbag2 recorded by metavision_driver (Gen3.1 640x480, 1 kHz trigger)."""
-    bag = shared_data_dir / "evt3" / "event_camera_py_test_events_1"
+    bag = TEST_DATA_DIR / "evt3" / "event_camera_py_test_events_1"
     if not (bag / "metadata.yaml").is_file():
-        pytest.fail(f"real EVT3 bag missing at {bag}")
+        pytest.fail(f"real EVT3 bag missing at {bag} (see tests/data/README.md)")
     return bag
 
 
