@@ -58,6 +58,7 @@ from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
+from enavi_common.cli import command
 from enavi_msgs_py import typestore
 from enavi_recorder.cdr import CdrError, parse_event_packet, parse_image_info
 from enavi_recorder.config import EVENTS, IMAGE, ROLES, EpisodeInfo, RecorderConfig, TopicSpec
@@ -74,7 +75,6 @@ from enavi_recorder.memory import tune_malloc
 from enavi_recorder.qos import offered_qos, subscription_qos
 from enavi_recorder.triggers import TriggerScanner
 from enavi_recorder.writer import EpisodeWriter
-from enavi_sync.cli import command
 
 if TYPE_CHECKING:
     from collections.abc import Sequence

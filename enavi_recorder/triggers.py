@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sync.evt3 import TRIGGER_DTYPE, Evt3Decoder, encode_evt3
+from enavi_sync.codec.evt3 import TRIGGER_DTYPE, Evt3Decoder, encode_evt3
 
 if TYPE_CHECKING:
     from enavi_recorder.cdr import EventPacketView

@@ -12,13 +12,13 @@ Modules, from the world's parts to its shells:
 - :mod:`enavi_sim.event_camera`, :mod:`enavi_sim.rgb_camera`: v2e-style event pixels and an
   EMVA-style RGB sensor;
 - :mod:`enavi_sim.clocks`, :mod:`enavi_sim.stream`: sensor / host / trigger clocks, EVT 3.0 words
-  (``enavi_sync.evt3``) cut into driver-like EventPackets;
+  (``enavi_sync.codec.evt3``) cut into driver-like EventPackets;
 - :mod:`enavi_sim.world`: one episode stepped trigger period by trigger period (the pure core);
 - :mod:`enavi_sim.config`: every knob, episode specs, presets;
 - :mod:`enavi_sim.episode`, :mod:`enavi_sim.cli`: rosbag2 folders with sidecars, ``enavi-sim``;
 - :mod:`enavi_sim.node`: ``enavi-sim-node``, the world live in closed loop (the only rclpy user);
 - :mod:`enavi_sim.analysis`: the lesson measures (expert correlations, RGB detector recall,
   event localisation) on decoded episodes.
-- :mod:`enavi_sim.bench`: ``enavi-bench sim``, the world's speed in simulated seconds per wall
+- :mod:`benchmarks.sim`: ``enavi-bench sim``, the world's speed in simulated seconds per wall
   second.
 """

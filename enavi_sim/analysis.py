@@ -34,11 +34,11 @@ import numpy.typing as npt
 import yaml
 from rosbags.rosbag2 import Reader
 
+from enavi_common.cli import command
 from enavi_msgs_py import typestore
 from enavi_sim.config import SimError
 from enavi_sim.episode import GROUND_TRUTH_FILE, METADATA_FILE
-from enavi_sync.cli import command
-from enavi_sync.evt3 import Evt3Decoder
+from enavi_sync.codec.evt3 import Evt3Decoder
 
 __all__ = [
     "EpisodeData",
@@ -61,7 +61,7 @@ class EpisodeData:
         truth: the ground-truth sidecar's arrays.
         image_stamps_ns: header stamps of the published frames.
         images: (N, H, W, 3) uint8 frames (only if asked for).
-        cd: decoded CD events (``enavi_sync.evt3.CD_DTYPE``).
+        cd: decoded CD events (``enavi_sync.codec.evt3.CD_DTYPE``).
         triggers: decoded trigger edges.
         commands: (M, 3) record time ns, linear.x, angular.z of /commands/velocity.
         joy: (K, 1 + axes) header stamp ns and axes of /joy.

@@ -29,12 +29,12 @@ from typing import Any
 
 import yaml
 
+from enavi_common.cli import atomic_output, command
 from enavi_sim.config import LIGHTINGS, PRESETS, STARTS, FaultSpec, SimError, WorldConfig, preset
 from enavi_sim.episode import STORAGES, EpisodeResult, write_episode
 from enavi_sim.maps import MAP_NAMES, PATH_NAMES
 from enavi_sim.person import SUBJECTS
 from enavi_sim.runtime import set_threads
-from enavi_sync.cli import atomic_output, command
 
 __all__ = ["RUN_FILE", "main", "parse_size"]
 

@@ -11,7 +11,7 @@ Topics, types and QoS are the robot's (:data:`enavi_sim.messages.TOPICS`); every
 time is its record time, a little after its header stamp, as a recorder would see it. Messages
 are written in record-time order. Nothing depends on the wall clock or the temporary folder's
 name, so the same episode and seed give byte-identical files. The folder is written under a
-temporary name and renamed into place only when complete (``enavi_sync.cli.atomic_output``).
+temporary name and renamed into place only when complete (``enavi_common.cli.atomic_output``).
 """
 
 from __future__ import annotations
@@ -32,12 +32,12 @@ import numpy.typing as npt
 import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from enavi_common.cli import atomic_output
 from enavi_msgs_py import typestore
 from enavi_sim import messages
 from enavi_sim.config import EpisodeSpec, SimError, WorldConfig
 from enavi_sim.stream import EventStream
 from enavi_sim.world import FrameOutput, World
-from enavi_sync.cli import atomic_output
 
 __all__ = [
     "GROUND_TRUTH_FILE",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from enavi_sync.cli import EnaviError
+from enavi_common.cli import EnaviError
 
 __all__ = ["SimError"]
 

@@ -52,6 +52,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
+from enavi_common.cli import atomic_output, command
+from enavi_common.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
 from enavi_sim import messages
 from enavi_sim.config import (
     LIGHTINGS,
@@ -69,8 +71,6 @@ from enavi_sim.person import SUBJECTS
 from enavi_sim.runtime import set_threads
 from enavi_sim.stream import EventStream
 from enavi_sim.world import LOSS_AFTER_S, PeriodOutput, World
-from enavi_sync.cli import atomic_output, command
-from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
 
 __all__ = ["METRICS_FILE_FORMAT", "SimNode", "SimNodeConfig", "main"]
 
@@ -215,7 +215,7 @@ class SimNode(Node):
         parameter_overrides: parameter values by name, e.g. ``{"lighting": "low"}`` (a list of
             ``rclpy.parameter.Parameter`` is accepted too).
         exit_when_finished: shut the node's context down :data:`_LINGER_S` (wall) after the
-            episode's final metrics went out, which ends :func:`enavi_sync.node_support.run_node`
+            episode's final metrics went out, which ends :func:`enavi_common.node_support.run_node`
             (the console script); in-process users leave it false and watch :attr:`finished`.
         step_gate: in-process lock-step (enavi-closed-loop): the world steps to the next frame only
             while this returns true (e.g. once the nodes under test have answered the last one).

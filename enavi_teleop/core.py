@@ -34,8 +34,8 @@ import enum
 import math
 from collections.abc import Sequence
 
-from enavi_sync.cli import EnaviError
-from enavi_sync.node_support import check_parameters, parameter
+from enavi_common.cli import EnaviError
+from enavi_common.node_support import check_parameters, parameter
 
 __all__ = [
     "ZERO",

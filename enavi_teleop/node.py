@@ -41,8 +41,8 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
-from enavi_sync.cli import command
-from enavi_sync.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
+from enavi_common.cli import command
+from enavi_common.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
 from enavi_teleop.core import ButtonAction, ButtonPress, TeleopConfig, TeleopCore, TeleopError, Velocity
 from enavi_teleop.joystick_device import JoystickDevice
 

@@ -7,12 +7,12 @@ import sys
 
 import pytest
 
-from enavi_sync import bench
+from benchmarks import cli as bench
 
 
 def _run_bench(*args: str) -> subprocess.CompletedProcess[str]:
     # A subprocess: the codec benchmark pins its process to one CPU.
-    code = f"from enavi_sync.bench import main; raise SystemExit(main({list(args)!r}))"
+    code = f"from benchmarks.cli import main; raise SystemExit(main({list(args)!r}))"
     return subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False
     )

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from enavi_policy.command_shaping import (
+from enavi_policy.runtime.command_shaping import (
     ZERO,
     CommandConfig,
     CommandShaper,

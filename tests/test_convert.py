@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from enavi_sync import dataset
-from enavi_sync import episode_file as ef
-from enavi_sync.convert import main as convert_main
-from enavi_sync.synthetic import EpisodeSpec, EpisodeTruth, write_episode
+from enavi_sync.commands.convert import main as convert_main
+from enavi_sync.formats import dataset
+from enavi_sync.formats import episode_file as ef
+from enavi_testing.sync_episodes import EpisodeSpec, EpisodeTruth, write_episode
 
 OUT = (32, 24)  # output size for 64x48 synthetic sensors (binning by 2)
 
@@ -217,7 +217,7 @@ def test_fixed_duration_windows(tmp_path: Path) -> None:
 
 
 def test_calibrated_homography_is_used_and_recorded(tmp_path: Path) -> None:
-    from enavi_sync.homography import Calibration, save_calibration
+    from enavi_sync.core.homography import Calibration, save_calibration
 
     spec = EpisodeSpec(duration_s=0.6)
     write_episode(tmp_path / "bags", spec)

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from enavi_sync import dataset
-from enavi_sync.convert import main as convert_main
-from enavi_sync.dataset_cli import main as dataset_main
-from enavi_sync.synthetic import EpisodeSpec, write_episode
+from enavi_sync.commands.convert import main as convert_main
+from enavi_sync.commands.dataset import main as dataset_main
+from enavi_sync.formats import dataset
+from enavi_testing.sync_episodes import EpisodeSpec, write_episode
 
 
 @pytest.fixture(scope="module")
@@ -85,8 +85,8 @@ def test_preview_writes_an_mp4_video_of_every_frame(
 ) -> None:
     import cv2
 
-    from enavi_sync import episode_file as ef
-    from enavi_sync.dataset_cli import event_overlay
+    from enavi_sync.commands.dataset import event_overlay
+    from enavi_sync.formats import episode_file as ef
 
     episode = sorted(small_dataset.glob("*.h5"))[0]
     out = tmp_path / "preview.mp4"

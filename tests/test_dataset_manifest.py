@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from enavi_sync.dataset import (
+from enavi_sync.formats.dataset import (
     SPLITS,
     DatasetError,
     EpisodeEntry,

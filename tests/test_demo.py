@@ -19,9 +19,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from enavi_policy import demo
-from enavi_policy.stages import MARKER_FOLDER, Stage, StageError, run_stages
-from enavi_sync.cli import EnaviError
+from enavi_apps.demo import command as demo
+from enavi_apps.stages import MARKER_FOLDER, Stage, StageError, run_stages
+from enavi_common.cli import EnaviError
 
 
 class Calls:
@@ -231,7 +231,7 @@ def test_ctrl_c_during_a_stage_leaves_nothing_that_looks_finished(tmp_path: Path
     folder = tmp_path / "demo"
     environment = {k: v for k, v in os.environ.items() if k != "_ROS_WHEELS_BOOTSTRAP_COMPLETE"}
     process = subprocess.Popen(
-        [sys.executable, "-m", "enavi_policy.demo", "--quick", "--out", str(folder)],
+        [sys.executable, "-m", "enavi_apps.demo.command", "--quick", "--out", str(folder)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from enavi_policy.baseline import (
+from enavi_apps.closed_loop import EpisodeSetup, expert_metrics, main, run_closed_loop
+from enavi_policy.errors import PolicyError
+from enavi_policy.model.baseline import (
     GT_PERSON_BBOX,
     BaselineRunner,
     OnlinePid,
@@ -18,10 +20,8 @@ from enavi_policy.baseline import (
     pid_actions,
     pid_features,
 )
-from enavi_policy.closed_loop import EpisodeSetup, expert_metrics, main, run_closed_loop
-from enavi_policy.errors import PolicyError
-from enavi_policy.tiny_onnx import build_tiny_policy
-from enavi_sync import episode_file as ef
+from enavi_sync.formats import episode_file as ef
+from enavi_testing.tiny_onnx import build_tiny_policy
 
 SMALL_SIM = {"event_width": 160, "event_height": 90, "rgb_width": 128, "rgb_height": 96}
 GAINS = PidGains(
@@ -237,8 +237,8 @@ def test_the_online_oracle_box_is_the_offline_one(tmp_path: Path) -> None:
     online oracle steers by equals ``ground_truth/person_bbox_px`` of the same frame (by stamp)."""
     from enavi_sim.episode import write_episode
     from enavi_sim.node import SimNodeConfig
-    from enavi_sync.convert import convert_episode
-    from enavi_sync.sync_params import SyncParams
+    from enavi_sync.commands.convert import convert_episode
+    from enavi_sync.core.sync_params import SyncParams
 
     setup = EpisodeSetup(duration_s=2.0)
     sim_values = {**dataclasses.asdict(setup), **SMALL_SIM, "expert_drives": True}

@@ -1,6 +1,6 @@
 """The robot drives: a recorded episode through the real enavi-sync-node and enavi-policy-node, in process.
 
-The bag is played on simulation time (``enavi_policy.replay.BagPlayer``), so every timing below is
+The bag is played on simulation time (``enavi_apps.replay.BagPlayer``), so every timing below is
 exact on the simulated clock, however loaded the machine is.
 """
 
@@ -42,14 +42,14 @@ def test_an_episode_drives_through_sync_and_policy_nodes_stops_when_blind_and_yi
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Bool
 
-    from enavi_policy.policy_node import COMMAND_QOS, PolicyNode
-    from enavi_policy.replay import BagPlayer, spin_until, sync_arguments
-    from enavi_policy.tiny_onnx import build_tiny_policy, tiny_policy_reference
-    from enavi_sync.episode_source import open_source, raw_messages
-    from enavi_sync.sync_node import SyncNode, observation_arrays
-    from enavi_sync.sync_params import SyncParams
-    from enavi_sync.synthetic import EpisodeSpec, write_episode
+    from enavi_apps.replay import BagPlayer, spin_until, sync_arguments
+    from enavi_policy.runtime.policy_node import COMMAND_QOS, PolicyNode
+    from enavi_sync.core.episode_source import open_source, raw_messages
+    from enavi_sync.core.sync_params import SyncParams
+    from enavi_sync.node import SyncNode, observation_arrays
     from enavi_teleop.node import ACTIVE_QOS
+    from enavi_testing.sync_episodes import EpisodeSpec, write_episode
+    from enavi_testing.tiny_onnx import build_tiny_policy, tiny_policy_reference
 
     spec = EpisodeSpec(duration_s=2.4, packet_us=2_000, ground_truth=False, seed=3)
     write_episode(tmp_path / "bags", spec)

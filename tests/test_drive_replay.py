@@ -9,13 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from enavi_policy.configuration import PolicyConfig, TrainConfig
-from enavi_policy.evaluate import main as eval_main
-from enavi_policy.replay import main as replay_main
-from enavi_policy.synthetic import write_blob_dataset
-from enavi_policy.train import train_policy
-from enavi_sync.convert import main as convert_main
-from enavi_sync.synthetic import EpisodeSpec, write_episode
+from enavi_apps.replay import main as replay_main
+from enavi_policy.model.configuration import PolicyConfig, TrainConfig
+from enavi_policy.training.evaluate import main as eval_main
+from enavi_policy.training.train import train_policy
+from enavi_sync.commands.convert import main as convert_main
+from enavi_testing.policy_episodes import write_blob_dataset
+from enavi_testing.sync_episodes import EpisodeSpec, write_episode
 
 pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("one_torch_thread")]
 
@@ -88,7 +88,7 @@ def test_replay_refuses_bad_input_in_one_line(
 ) -> None:
     bag, _, _ = episode
     model = tmp_path / "tiny.onnx"
-    from enavi_policy.tiny_onnx import build_tiny_policy
+    from enavi_testing.tiny_onnx import build_tiny_policy
 
     build_tiny_policy(model, modality="event", height=OUT_HEIGHT, width=OUT_WIDTH)
     existing = tmp_path / "exists.json"

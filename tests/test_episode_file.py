@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from enavi_sync import episode_file as ef
+from enavi_sync.formats import episode_file as ef
 
 H, W = 18, 32
 

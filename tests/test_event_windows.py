@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from enavi_sync.event_windows import EventWindower
-from enavi_sync.evt3 import CD_DTYPE, TRIGGER_DTYPE, encode_evt3
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, encode_evt3
+from enavi_sync.core.event_windows import EventWindower
 
 WIDTH, HEIGHT = 64, 48
 OUT = (32, 24)

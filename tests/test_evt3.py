@@ -1,4 +1,4 @@
-"""EVT 3.0 codec: the real recording, round trips and streaming (enavi_sync.evt3)."""
+"""EVT 3.0 codec: the real recording, round trips and streaming (enavi_sync.codec.evt3)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from enavi_msgs_py import typestore
-from enavi_sync.evt3 import (
+from enavi_sync.codec.evt3 import (
     CD_DTYPE,
     TRIGGER_DTYPE,
     Evt3Decoder,

@@ -1,6 +1,6 @@
 """EVT 3.0 codec properties against a plain-Python reference decoder (hypothesis).
 
-The reference below is the decoding rules of ``enavi_sync.evt3`` written as simply as possible,
+The reference below is the decoding rules of ``enavi_sync.codec.evt3`` written as simply as possible,
 one word at a time; the numba kernels must agree with it on any word sequence, including
 hostile ones, split anywhere, decoded to arrays, scanned, or counted into histograms window by
 window.
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from enavi_sync.evt3 import (
+from enavi_sync.codec.evt3 import (
     CD_DTYPE,
     TRIGGER_DTYPE,
     Evt3Decoder,

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from enavi_policy.checkpoint import (
+from enavi_policy.errors import PolicyError
+from enavi_policy.model.checkpoint import (
     CONFIG_FILE,
     WEIGHTS_FILE,
     load_authors_state_dict,
@@ -18,10 +19,9 @@ from enavi_policy.checkpoint import (
     load_policy,
     save_checkpoint,
 )
-from enavi_policy.configuration import MODALITIES, PolicyConfig, TrainConfig
-from enavi_policy.errors import PolicyError
-from enavi_policy.export import main as export_main
-from enavi_policy.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
+from enavi_policy.model.configuration import MODALITIES, PolicyConfig, TrainConfig
+from enavi_policy.model.export import main as export_main
+from enavi_policy.model.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
 
 H, W = 48, 64
 

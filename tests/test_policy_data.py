@@ -10,11 +10,11 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from enavi_policy.data import EpisodeDataset, ShardedBatchSampler, split_episodes
 from enavi_policy.errors import PolicyError
-from enavi_policy.modeling import ACTION, OBS_EVENTS, OBS_RGB, OBS_RGB_FEATURES
-from enavi_policy.synthetic import write_blob_dataset, write_blob_episode
-from enavi_sync import episode_file as ef
+from enavi_policy.model.modeling import ACTION, OBS_EVENTS, OBS_RGB, OBS_RGB_FEATURES
+from enavi_policy.training.data import EpisodeDataset, ShardedBatchSampler, split_episodes
+from enavi_sync.formats import episode_file as ef
+from enavi_testing.policy_episodes import write_blob_dataset, write_blob_episode
 
 H, W = 48, 64
 

@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from enavi_policy.baseline import (
+from enavi_policy.errors import PolicyError
+from enavi_policy.model.baseline import (
     MIN_TUNING_FRAMES,
     HogDetector,
     OracleDetector,
@@ -23,19 +24,18 @@ from enavi_policy.baseline import (
     pid_features,
     tune_pid,
 )
-from enavi_policy.configuration import PolicyConfig, TrainConfig
-from enavi_policy.data import split_episodes
-from enavi_policy.errors import PolicyError
-from enavi_policy.evaluate import baseline_method, gains_from_report, mae, main
-from enavi_policy.synthetic import (
+from enavi_policy.model.configuration import PolicyConfig, TrainConfig
+from enavi_policy.training.data import split_episodes
+from enavi_policy.training.evaluate import baseline_method, gains_from_report, mae, main
+from enavi_policy.training.train import train_policy
+from enavi_sync.formats import episode_file as ef
+from enavi_testing.policy_episodes import (
     BLOB_GAIN_OMEGA_RPS,
     BLOB_GAIN_V_MPS,
     BLOB_HEIGHT_SETPOINT,
     write_blob_dataset,
     write_blob_episode,
 )
-from enavi_policy.train import train_policy
-from enavi_sync import episode_file as ef
 
 H, W = 32, 48
 

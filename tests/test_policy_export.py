@@ -13,14 +13,14 @@ import onnxruntime
 import pytest
 import torch
 
-from enavi_policy import export as export_module
-from enavi_policy.bench import main as bench_main
-from enavi_policy.checkpoint import checkpoint_sha256, load_policy, save_checkpoint
-from enavi_policy.configuration import MODALITIES, PolicyConfig
-from enavi_policy.export import export_torchscript, main
-from enavi_policy.modeling import ENPPolicy
-from enavi_policy.synthetic import write_blob_episode
-from enavi_sync import episode_file as ef
+from benchmarks.policy import main as bench_main
+from enavi_policy.model import export as export_module
+from enavi_policy.model.checkpoint import checkpoint_sha256, load_policy, save_checkpoint
+from enavi_policy.model.configuration import MODALITIES, PolicyConfig
+from enavi_policy.model.export import export_torchscript, main
+from enavi_policy.model.modeling import ENPPolicy
+from enavi_sync.formats import episode_file as ef
+from enavi_testing.policy_episodes import write_blob_episode
 
 H, W = 32, 48
 
@@ -87,8 +87,8 @@ _TORCHLESS_RUNNER = """
 import json, sys
 sys.modules["torch"] = None  # any import of torch now fails
 import numpy as np
-import enavi_policy.policy_node  # the node module loads without torch
-from enavi_policy.policy_runner import load_runner
+import enavi_policy.runtime.policy_node  # the node module loads without torch
+from enavi_policy.runtime.policy_runner import load_runner
 runner = load_runner(sys.argv[1], backend="auto", threads=1)
 rows = np.load(sys.argv[2])
 actions = [runner.predict(rgb, events).tolist() for rgb, events in zip(rows["rgb"], rows["events"])]

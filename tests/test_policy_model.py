@@ -8,9 +8,9 @@ import pytest
 import torch
 import torchvision
 
-from enavi_policy.configuration import MODALITIES, PolicyConfig, TrainConfig, load_config_file
 from enavi_policy.errors import PolicyError
-from enavi_policy.modeling import (
+from enavi_policy.model.configuration import MODALITIES, PolicyConfig, TrainConfig, load_config_file
+from enavi_policy.model.modeling import (
     ACTION,
     OBS_EVENTS,
     OBS_RGB,

@@ -27,11 +27,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
-from enavi_policy.command_shaping import CommandConfig, PolicyCommandError
-from enavi_policy.policy_node import COMMAND_QOS, ORACLE_TRUTH_QOS, PolicyNode, PolicyNodeConfig, main
-from enavi_policy.policy_runner import OnnxPolicyRunner, PolicyRunnerError
-from enavi_policy.tiny_onnx import build_tiny_policy, tiny_policy_reference
+from enavi_policy.runtime.command_shaping import CommandConfig, PolicyCommandError
+from enavi_policy.runtime.policy_node import COMMAND_QOS, ORACLE_TRUTH_QOS, PolicyNode, PolicyNodeConfig, main
+from enavi_policy.runtime.policy_runner import OnnxPolicyRunner, PolicyRunnerError
 from enavi_teleop.node import ACTIVE_QOS, TeleopNode
+from enavi_testing.tiny_onnx import build_tiny_policy, tiny_policy_reference
 
 pytestmark = pytest.mark.ros
 
@@ -533,7 +533,7 @@ def test_sigterm_still_sends_the_last_zero(
         [
             sys.executable,
             "-c",
-            "import sys; from enavi_policy.policy_node import main; sys.exit(main())",
+            "import sys; from enavi_policy.runtime.policy_node import main; sys.exit(main())",
             "--ros-args",
             "-p",
             f"model_path:={fusion_model}",

@@ -10,7 +10,7 @@ import numpy as np
 import onnx
 import pytest
 
-from enavi_policy.policy_runner import (
+from enavi_policy.runtime.policy_runner import (
     OnnxPolicyRunner,
     PolicyRunnerError,
     TorchPolicyRunner,
@@ -18,7 +18,7 @@ from enavi_policy.policy_runner import (
     load_runner,
     resolve_providers,
 )
-from enavi_policy.tiny_onnx import build_tiny_policy, tiny_policy_reference
+from enavi_testing.tiny_onnx import build_tiny_policy, tiny_policy_reference
 
 RNG = np.random.default_rng(7)
 
@@ -118,7 +118,7 @@ def test_providers_resolve_aliases_and_report_missing_ones() -> None:
 def test_torch_backend_is_a_one_line_error_without_checkpoint_support(tmp_path: Path) -> None:
     checkpoint = tmp_path / "ckpt"
     checkpoint.mkdir()
-    if importlib.util.find_spec("enavi_policy.checkpoint") is None:
+    if importlib.util.find_spec("enavi_policy.model.checkpoint") is None:
         with pytest.raises(PolicyRunnerError, match=r"enavi_policy\.checkpoint is not available") as refused:
             load_runner(str(checkpoint))  # a folder: the torch backend
         assert "enavi-export --format onnx" in str(refused.value)

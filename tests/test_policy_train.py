@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import torch
 
-from enavi_policy.checkpoint import load_model, load_policy
-from enavi_policy.configuration import PolicyConfig, TrainConfig
-from enavi_policy.data import split_episodes
 from enavi_policy.errors import PolicyError
-from enavi_policy.evaluate import constant_mean_method, evaluate, policy_method
-from enavi_policy.synthetic import write_blob_dataset
-from enavi_policy.train import TrainingDivergedError, main, run_sweep, train_policy
+from enavi_policy.model.checkpoint import load_model, load_policy
+from enavi_policy.model.configuration import PolicyConfig, TrainConfig
+from enavi_policy.training.data import split_episodes
+from enavi_policy.training.evaluate import constant_mean_method, evaluate, policy_method
+from enavi_policy.training.train import TrainingDivergedError, main, run_sweep, train_policy
+from enavi_testing.policy_episodes import write_blob_dataset
 
 H, W = 32, 48
 
@@ -220,7 +220,7 @@ def test_ddp_with_two_processes_follows_one_process(data: Path, tmp_path: Path) 
     logs = {}
     for processes in (1, 2):
         out = tmp_path / f"ddp{processes}"
-        command = [str(torchrun), "--nproc-per-node", str(processes), "-m", "enavi_policy.train"]
+        command = [str(torchrun), "--nproc-per-node", str(processes), "-m", "enavi_policy.training.train"]
         command += ["--data", str(data), "--split", "single_normal", "--modality", "rgb", "--out", str(out)]
         command += ["--rgb-weights", "none", "--epochs", "2", "--batch-size", "16", "--num-workers", "0"]
         command += ["--config", str(config), "--lr", "1e-3"]

@@ -18,8 +18,8 @@ from rosbags.rosbag2 import Reader  # noqa: E402
 
 from enavi_msgs_py import typestore  # noqa: E402
 from enavi_recorder.episode import SIDECAR_NAME  # noqa: E402
-from enavi_recorder.synthetic import StreamSpec, synthetic_messages  # noqa: E402
-from enavi_sync.evt3 import Evt3Decoder  # noqa: E402
+from enavi_sync.codec.evt3 import Evt3Decoder  # noqa: E402
+from enavi_testing.recorder_streams import StreamSpec, synthetic_messages  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TOPICS = {

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from enavi_sync import bench
+from benchmarks import cli as bench
 
 
 def _rows(text: str, first_cell: str) -> list[list[str]]:

@@ -15,7 +15,7 @@ from enavi_sim.analysis import EpisodeData, event_localisation, read_episode, rg
 from enavi_sim.cli import RUN_FILE, main
 from enavi_sim.config import EpisodeSpec, FaultSpec, WorldConfig
 from enavi_sim.episode import GROUND_TRUTH_FILE, METADATA_FILE, write_episode
-from enavi_sync.evt3 import Evt3Decoder
+from enavi_sync.codec.evt3 import Evt3Decoder
 
 SMALL = dataclasses.replace(WorldConfig(), event_width=160, event_height=90, rgb_width=128, rgb_height=96)
 CONTRACT_METADATA_KEYS = {
@@ -312,8 +312,8 @@ def test_enavi_calibrate_recovers_the_homography_from_the_smoke_calibration_epis
     smoke_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The shortest preset calibration episode (2.5 s) already holds two still poses of the board."""
-    from enavi_sync.calibrate import main as calibrate_main
-    from enavi_sync.homography import load_calibration
+    from enavi_sync.commands.calibrate import main as calibrate_main
+    from enavi_sync.core.homography import load_calibration
 
     out = tmp_path / "homography.yaml"
     capsys.readouterr()

@@ -59,7 +59,7 @@ def test_closed_loop_publishes_the_robots_topics_on_sim_time_and_reports_metrics
     from geometry_msgs.msg import Twist
 
     from enavi_sim.node import SimNode
-    from enavi_sync.evt3 import Evt3Decoder
+    from enavi_sync.codec.evt3 import Evt3Decoder
 
     sim = SimNode(context=ros_context, parameter_overrides=_overrides(duration_s=1.5, path="P1"))
     ros_executor.add_node(sim)

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from enavi_sync import episode_file as ef
-from enavi_sync.clock_map import ClockMap
-from enavi_sync.frame_matcher import FrameMatcher
-from enavi_sync.labels import EMPTY_HOLD, EMPTY_INTERPOLATE, WindowAverager
-from enavi_sync.sync_params import SyncError, SyncParams, load_params_file
+from enavi_sync.core.clock_map import ClockMap
+from enavi_sync.core.frame_matcher import FrameMatcher
+from enavi_sync.core.labels import EMPTY_HOLD, EMPTY_INTERPOLATE, WindowAverager
+from enavi_sync.core.sync_params import SyncError, SyncParams, load_params_file
+from enavi_sync.formats import episode_file as ef
 
 HOST0_NS = 1_700_000_000_000_000_000
 PERIOD_US = 33_333

@@ -9,11 +9,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from enavi_sync import episode_file as ef
-from enavi_sync.convert import main as convert_main
-from enavi_sync.episode_source import open_source, raw_messages
-from enavi_sync.sync_params import SyncParams
-from enavi_sync.synthetic import EpisodeSpec, write_episode
+from enavi_sync.commands.convert import main as convert_main
+from enavi_sync.core.episode_source import open_source, raw_messages
+from enavi_sync.core.sync_params import SyncParams
+from enavi_sync.formats import episode_file as ef
+from enavi_testing.sync_episodes import EpisodeSpec, write_episode
 
 pytestmark = pytest.mark.ros
 
@@ -84,7 +84,7 @@ class _Player:
 def test_a_bag_played_into_the_node_gives_the_converters_rows(
     tmp_path: Path, ros_context: Any, ros_executor: Any, make_node: Any, spin: Any
 ) -> None:
-    from enavi_sync.sync_node import SyncNode, observation_arrays
+    from enavi_sync.node import SyncNode, observation_arrays
 
     spec = EpisodeSpec(
         duration_s=1.2,
@@ -156,8 +156,8 @@ def test_node_publishes_diagnostics_and_refuses_bad_parameters(
 ) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from enavi_sync.sync_node import SyncNode
-    from enavi_sync.sync_params import SyncError
+    from enavi_sync.core.sync_params import SyncError
+    from enavi_sync.node import SyncNode
 
     with pytest.raises(SyncError, match="window_mode = 'sometimes' must be one of"):
         SyncNode(context=ros_context, cli_args=["--ros-args", "-p", "window_mode:=sometimes"])
@@ -189,8 +189,8 @@ def test_node_publishes_diagnostics_and_refuses_bad_parameters(
 def test_params_file_keys_are_all_declared_and_give_the_defaults(ros_context: Any) -> None:
     import yaml
 
-    from enavi_sync.sync_node import SyncNode
-    from enavi_sync.sync_params import NodeParams, load_params_file
+    from enavi_sync.core.sync_params import NodeParams, load_params_file
+    from enavi_sync.node import SyncNode
 
     path = Path(__file__).resolve().parent.parent / "params" / "sync.yaml"
     keys = set(yaml.safe_load(path.read_text())["/**"]["ros__parameters"])
@@ -211,7 +211,7 @@ def test_command_line_help_and_a_refused_parameter() -> None:
 
     import yaml
 
-    script = "import sys; from enavi_sync.sync_node import main; sys.exit(main(sys.argv))"
+    script = "import sys; from enavi_sync.node import main; sys.exit(main(sys.argv))"
     shown = subprocess.run(
         [sys.executable, "-c", script, "--help"], capture_output=True, text=True, timeout=60, check=False
     )

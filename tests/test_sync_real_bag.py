@@ -8,9 +8,9 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from enavi_msgs_py import typestore
-from enavi_sync.event_packet import parse_event_packet, serialize_event_packet
-from enavi_sync.event_windows import EventWindower
-from enavi_sync.evt3 import Evt3Decoder
+from enavi_sync.codec.event_packet import parse_event_packet, serialize_event_packet
+from enavi_sync.codec.evt3 import Evt3Decoder
+from enavi_sync.core.event_windows import EventWindower
 
 # ARCHITECTURE.md, "Real data to test against".
 OFF_EVENTS, ON_EVENTS = 218_291, 125_183

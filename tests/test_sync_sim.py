@@ -11,14 +11,14 @@ import yaml
 
 from enavi_sim.config import EpisodeSpec, FaultSpec, WorldConfig
 from enavi_sim.episode import write_episode
-from enavi_sync import episode_file as ef
-from enavi_sync.calibrate import main as calibrate_main
-from enavi_sync.convert import main as convert_main
-from enavi_sync.episode_source import open_source, raw_messages
-from enavi_sync.event_packet import parse_event_packet
-from enavi_sync.evt3 import Evt3Decoder
-from enavi_sync.homography import load_calibration
-from enavi_sync.sync_params import SyncParams
+from enavi_sync.codec.event_packet import parse_event_packet
+from enavi_sync.codec.evt3 import Evt3Decoder
+from enavi_sync.commands.calibrate import main as calibrate_main
+from enavi_sync.commands.convert import main as convert_main
+from enavi_sync.core.episode_source import open_source, raw_messages
+from enavi_sync.core.homography import load_calibration
+from enavi_sync.core.sync_params import SyncParams
+from enavi_sync.formats import episode_file as ef
 
 pytestmark = pytest.mark.slow
 

@@ -30,9 +30,9 @@ import yaml
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
-import enavi_sync.dataset
-import enavi_sync.episode_file
-from enavi_policy.tiny_onnx import build_tiny_policy
+import enavi_sync.formats.dataset
+import enavi_sync.formats.episode_file
+from enavi_testing.tiny_onnx import build_tiny_policy
 
 REPO = Path(__file__).resolve().parent.parent
 REFERENCE = REPO / "docs" / "REFERENCE.md"
@@ -71,10 +71,10 @@ NODES = (
     NodeSpec(
         "enavi-recorder", "enavi_recorder.node", "RecorderNode", ("recorder.yaml",), _recorder_overrides
     ),
-    NodeSpec("enavi-sync-node", "enavi_sync.sync_node", "SyncNode", ("sync.yaml",), _no_overrides),
+    NodeSpec("enavi-sync-node", "enavi_sync.node", "SyncNode", ("sync.yaml",), _no_overrides),
     NodeSpec(
         "enavi-policy-node",
-        "enavi_policy.policy_node",
+        "enavi_policy.runtime.policy_node",
         "PolicyNode",
         ("policy_node.yaml",),
         _policy_overrides,
@@ -246,8 +246,8 @@ def format_section() -> str:
     """The HDF5 episode file and the dataset manifest, from the docstrings of the modules that own them."""
     lines = ["## File formats (generated)", ""]
     for title, module in (
-        ("The HDF5 episode file (`enavi_sync.episode_file`)", enavi_sync.episode_file),
-        ("The dataset manifest (`enavi_sync.dataset`)", enavi_sync.dataset),
+        ("The HDF5 episode file (`enavi_sync.formats.episode_file`)", enavi_sync.formats.episode_file),
+        ("The dataset manifest (`enavi_sync.formats.dataset`)", enavi_sync.formats.dataset),
     ):
         lines += [f"### {title}", "", "```text", (module.__doc__ or "").strip(), "```", ""]
     return "\n".join(lines)

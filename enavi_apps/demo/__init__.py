@@ -1,0 +1,1 @@
+"""``enavi-demo``: the whole pipeline on the synthetic world, from simulation to closed loop."""

@@ -1,0 +1,1 @@
+"""The policies themselves: ENP's network, preprocessing, checkpoints, ONNX export, the baseline."""

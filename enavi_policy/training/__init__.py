@@ -1,0 +1,1 @@
+"""Training and evaluation: the episode dataset, ``enavi-train`` and ``enavi-eval``."""

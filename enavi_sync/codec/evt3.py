@@ -1,0 +1,1084 @@
+"""EVT 3.0, the Prophesee EVK4's event stream format: a streaming decoder and an encoder.
+
+Decoding::
+
+    from enavi_sync.codec.evt3 import Evt3Decoder, encode_evt3
+    dec = Evt3Decoder(width=1280, height=720)
+    cd, triggers = dec.feed(packet.events)   # bytes, bytearray, memoryview, uint8/uint16 ndarray
+    # cd: CD_DTYPE records t (int64 µs, sensor clock, 24-bit wrap unrolled), x, y (uint16),
+    #     p (uint8, 1 = ON); triggers: TRIGGER_DTYPE records t (int64 µs), value (1 = rising), id
+    dec.stats                                # Evt3Stats: words by type, drops, steps back, ...
+    dec.reset()
+
+The decoder keeps its state between calls: packets start at arbitrary words (inside a vector
+group, before a TIME_LOW, ...), and an odd trailing byte waits for the next call. Splitting a
+stream at any byte gives exactly the result of decoding it whole.
+
+Decoding rules (``docs/design/evt3.md``; OpenEB's where it has one):
+
+- Words are 16-bit little-endian; the type is bits 15..12.
+- Everything before the stream's first TIME_HIGH is skipped (counted in ``skipped_words``).
+- time = loops * 2^24 + high << 12 + low, in µs. A loop is counted when a TIME_HIGH's payload is
+  at least 2048 below the previous one. A TIME_HIGH that changes the high part restarts the low
+  part at 0; a re-sent unchanged one keeps it.
+- TIME_LOW may set the time earlier than it was (real streams do this by a few µs): the time is
+  taken as it comes, never clamped or reordered; ``time_backwards`` counts such words.
+- ADDR_Y sets y (bits 10..0); ADDR_X emits one event (x bits 10..0, polarity bit 11);
+  VECT_BASE_X sets the vector base and polarity; VECT_12 / VECT_8 emit an event at base + i for
+  every set mask bit i (LSB first), then advance the base by 12 / 8.
+- Events outside width x height are dropped and counted (``out_of_bounds``); nothing is ever
+  written outside the output.
+- EXT_TRIGGER gives an edge: value bit 0 (1 rising), channel id bits 11..8, at the current time.
+- OTHERS, CONTINUED_4, CONTINUED_12 are counted and skipped; codes 0x1, 0x9, 0xB, 0xC, 0xD are
+  counted as ``unknown_words`` and skipped.
+
+Hostile input (random bytes, truncated packets, empty packets, huge packets) never raises and
+never writes out of bounds. Memory stays bounded: the output is allocated for at most one event
+per input word and grown, from what the stream has shown so far, only when vectors need more.
+
+Encoding::
+
+    data = encode_evt3(cd, triggers)         # bytes, as the EVK4 writes them
+    enc = Evt3Encoder(); enc.encode(cd_part1) + enc.encode(cd_part2)   # the same, streamed
+
+``decode(encode(events)) == events`` for events in stream order (see :class:`Evt3Encoder`).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import mmap
+from collections.abc import Mapping
+from typing import Any, Final
+
+import numpy as np
+import numpy.typing as npt
+
+from enavi_common.cli import EnaviError
+from enavi_sync.codec import _evt3_decode as _dec
+from enavi_sync.codec import _evt3_encode as _enc
+
+__all__ = [
+    "CD_DTYPE",
+    "TRIGGER_DTYPE",
+    "WORD_TYPE_NAMES",
+    "Evt3Decoder",
+    "Evt3Encoder",
+    "Evt3Error",
+    "Evt3Packet",
+    "Evt3Packetizer",
+    "Evt3Stats",
+    "PixelMap",
+    "WindowResult",
+    "encode_evt3",
+    "readout_order",
+    "split_packets",
+]
+
+CD_DTYPE: Final = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")], align=True)
+"""A CD event: sensor time (µs, wrap unrolled), pixel x, y, polarity (1 = ON). 16 bytes."""
+TRIGGER_DTYPE: Final = np.dtype([("t", "<i8"), ("value", "u1"), ("id", "u1")], align=True)
+"""A trigger edge: sensor time (µs), value (1 = rising, 0 = falling), channel id. 16 bytes."""
+
+WORD_TYPE_NAMES: Final[Mapping[int, str]] = {
+    0x0: "ADDR_Y",
+    0x2: "ADDR_X",
+    0x3: "VECT_BASE_X",
+    0x4: "VECT_12",
+    0x5: "VECT_8",
+    0x6: "TIME_LOW",
+    0x7: "CONTINUED_4",
+    0x8: "TIME_HIGH",
+    0xA: "EXT_TRIGGER",
+    0xE: "OTHERS",
+    0xF: "CONTINUED_12",
+}
+"""EVT 3.0 word type codes (bits 15..12) and their names; other codes are unknown."""
+
+_WORD_DTYPE: Final = np.dtype("<u2")
+_UNKNOWN_TYPES: Final = tuple(code for code in range(16) if code not in WORD_TYPE_NAMES)
+_TRIGGER_START_ROWS: Final = 64
+
+
+class Evt3Error(EnaviError):
+    """Events or options the EVT 3.0 encoder cannot write, with the reason."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Evt3Stats:
+    """What a decoder has seen since it was made or reset.
+
+    Attributes:
+        bytes_fed: bytes given to the decoder.
+        words: 16-bit words decoded or skipped (a pending odd byte is not a word yet).
+        skipped_words: words before the stream's first TIME_HIGH, not decoded.
+        words_by_type: decoded words per type name (``WORD_TYPE_NAMES``; unknown codes as
+            ``"0xB"`` etc.), only types that occurred.
+        cd_events: CD events inside width x height (returned, histogrammed or scanned over).
+        out_of_bounds: CD events outside width x height, dropped.
+        unmapped_events: in-bounds CD events that a histogram's pixel map dropped.
+        trigger_edges: EXT_TRIGGER edges decoded.
+        time_backwards: time words that set the time earlier than it was.
+        time_loops: 24-bit wraps of the sensor clock unrolled.
+        unknown_words: words of codes 0x1, 0x9, 0xB, 0xC, 0xD, skipped.
+        started: a TIME_HIGH has been seen, so times are known.
+        time_us: the current sensor time (µs), or None before the first TIME_HIGH.
+        pending_bytes: bytes fed but not decoded yet (an odd byte, or input after a window stop).
+    """
+
+    bytes_fed: int
+    words: int
+    skipped_words: int
+    words_by_type: dict[str, int]
+    cd_events: int
+    out_of_bounds: int
+    unmapped_events: int
+    trigger_edges: int
+    time_backwards: int
+    time_loops: int
+    unknown_words: int
+    started: bool
+    time_us: int | None
+    pending_bytes: int
+
+
+def _as_bytes(data: Any) -> npt.NDArray[np.uint8]:
+    """View ``data`` as a flat uint8 array, without copying where that is possible."""
+    if isinstance(data, np.ndarray):
+        if data.dtype == np.uint8:
+            return np.ascontiguousarray(data).reshape(-1)
+        if data.dtype.kind == "u" and data.dtype.itemsize == 2:
+            words = np.ascontiguousarray(data, dtype="<u2").reshape(-1)
+            return words.view(np.uint8)
+        msg = f"EVT3 data must be uint8 or uint16, not {data.dtype}"
+        raise TypeError(msg)
+    try:
+        view = memoryview(data)
+    except TypeError:
+        msg = f"EVT3 data must be bytes-like or a uint8/uint16 array, not {type(data).__name__}"
+        raise TypeError(msg) from None
+    if view.contiguous:
+        return np.frombuffer(view.cast("B") if view.format != "B" else view, dtype=np.uint8)
+    return np.frombuffer(view.tobytes(), dtype=np.uint8)
+
+
+class PixelMap:
+    """Where each sensor pixel's events go in a 2-channel (ON, OFF) output histogram.
+
+    Make one with :meth:`binned` (integer binning, e.g. 1280x720 -> 320x180), :meth:`separable`
+    (any per-column and per-row mapping: crops, flips, binning of a crop) or :meth:`from_lut`
+    (one output pixel per sensor pixel: warps). An output pixel of -1 drops the sensor pixel.
+    A map is immutable and may be shared between decoders and threads.
+
+    Attributes:
+        sensor_width, sensor_height: the sensor size the map is for.
+        out_width, out_height: the output histogram size.
+    """
+
+    def __init__(
+        self,
+        sensor_width: int,
+        sensor_height: int,
+        out_width: int,
+        out_height: int,
+        *,
+        column_of_x: npt.ArrayLike | None = None,
+        row_of_y: npt.ArrayLike | None = None,
+        lut: npt.ArrayLike | None = None,
+    ) -> None:
+        self.sensor_width: Final = int(sensor_width)
+        self.sensor_height: Final = int(sensor_height)
+        self.out_width: Final = int(out_width)
+        self.out_height: Final = int(out_height)
+        if not (0 < self.sensor_width <= 2048 and 0 < self.sensor_height <= 2048):
+            msg = f"sensor size {sensor_width}x{sensor_height} outside 1..2048"
+            raise ValueError(msg)
+        if self.out_width <= 0 or self.out_height <= 0:
+            msg = f"output size {out_width}x{out_height} must be positive"
+            raise ValueError(msg)
+        self._tables: dict[
+            tuple[int, int, int, int],
+            tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32] | None],
+        ] = {}
+        if lut is not None:
+            table = np.asarray(lut)
+            if table.shape != (self.sensor_height, self.sensor_width) or table.dtype.kind not in "iu":
+                msg = f"lut must be an integer array of shape {(self.sensor_height, self.sensor_width)}"
+                raise ValueError(msg)
+            flat = table.astype(np.int64).reshape(-1)
+            if flat.size and (flat.min() < -1 or flat.max() >= self.out_width * self.out_height):
+                msg = f"lut entries must be -1 or a flat index below {self.out_width * self.out_height}"
+                raise ValueError(msg)
+            self._lut: npt.NDArray[np.int64] | None = flat
+            self._columns = self._rows = np.empty(0, np.int64)
+        else:
+            self._lut = None
+            self._columns = self._checked_axis(column_of_x, self.sensor_width, self.out_width, "column_of_x")
+            self._rows = self._checked_axis(row_of_y, self.sensor_height, self.out_height, "row_of_y")
+
+    @staticmethod
+    def _checked_axis(
+        values: npt.ArrayLike | None, size: int, out_size: int, name: str
+    ) -> npt.NDArray[np.int64]:
+        if values is None:
+            msg = f"{name} is required without a lut"
+            raise ValueError(msg)
+        axis = np.asarray(values)
+        if axis.shape != (size,) or axis.dtype.kind not in "iu":
+            msg = f"{name} must be an integer array of shape ({size},)"
+            raise ValueError(msg)
+        axis = axis.astype(np.int64)
+        if axis.size and (axis.min() < -1 or axis.max() >= out_size):
+            msg = f"{name} entries must be -1 or below {out_size}"
+            raise ValueError(msg)
+        return axis
+
+    @classmethod
+    def binned(cls, sensor_width: int, sensor_height: int, out_width: int, out_height: int) -> PixelMap:
+        """Integer binning: output pixel (x // fx, y // fy), fx = sensor_width / out_width.
+
+        Raises:
+            ValueError: the sizes are not integer multiples.
+        """
+        if out_width <= 0 or out_height <= 0 or sensor_width % out_width or sensor_height % out_height:
+            msg = (
+                f"binning needs integer factors: {sensor_width}x{sensor_height} -> "
+                f"{out_width}x{out_height}; use PixelMap.separable for a crop"
+            )
+            raise ValueError(msg)
+        fx = sensor_width // out_width
+        fy = sensor_height // out_height
+        return cls(
+            sensor_width,
+            sensor_height,
+            out_width,
+            out_height,
+            column_of_x=np.arange(sensor_width) // fx,
+            row_of_y=np.arange(sensor_height) // fy,
+        )
+
+    @classmethod
+    def separable(
+        cls,
+        column_of_x: npt.ArrayLike,
+        row_of_y: npt.ArrayLike,
+        out_width: int,
+        out_height: int,
+    ) -> PixelMap:
+        """Output pixel (column_of_x[x], row_of_y[y]); -1 in either drops the pixel.
+
+        The sensor size is the lengths of the two arrays. For a crop from (x0, y0) binned by f:
+        ``column_of_x = np.where((x >= x0) & (x < x0 + f * out_width), (x - x0) // f, -1)``.
+        """
+        columns = np.asarray(column_of_x)
+        rows = np.asarray(row_of_y)
+        return cls(columns.size, rows.size, out_width, out_height, column_of_x=columns, row_of_y=rows)
+
+    @classmethod
+    def from_lut(cls, lut: npt.ArrayLike, out_width: int, out_height: int) -> PixelMap:
+        """One output pixel per sensor pixel: ``lut[y, x] = row * out_width + column``, or -1.
+
+        The sensor size is the LUT's shape (height, width). Random access into a large LUT is
+        slower than a separable map; use :meth:`separable` where the mapping allows it.
+        """
+        table = np.asarray(lut)
+        if table.ndim != 2:
+            msg = f"lut must be 2-D (sensor_height, sensor_width), got shape {table.shape}"
+            raise ValueError(msg)
+        return cls(table.shape[1], table.shape[0], out_width, out_height, lut=table)
+
+    def _kernel_tables(
+        self, stride_row: int, stride_column: int, on_offset: int, off_offset: int
+    ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32] | None]:
+        """The kernel's tables, with a histogram layout's strides and channel offsets folded in."""
+        key = (stride_row, stride_column, on_offset, off_offset)
+        cached = self._tables.get(key)
+        if cached is not None:
+            return cached
+        width, height = self.sensor_width, self.sensor_height
+        x = np.arange(2048)
+        # Indexed by an ADDR_X payload: x in bits 10..0, polarity in bit 11.
+        channel = np.where(np.arange(4096) >> 11, on_offset, off_offset)
+        if self._lut is None:
+            columns = np.full(2048, _dec.OUT_OF_BOUNDS, dtype=np.int64)
+            columns[:width] = np.where(self._columns >= 0, self._columns * stride_column, _dec.UNMAPPED)
+            rows = np.full(2048, _dec.OUT_OF_BOUNDS, dtype=np.int64)
+            rows[:height] = np.where(self._rows >= 0, self._rows * stride_row, _dec.UNMAPPED)
+            columns_twice = np.tile(columns, 2)
+            payload_offset = np.where(columns_twice >= 0, columns_twice + channel, columns_twice)
+            lut = None
+        else:
+            # 2048 columns per sensor row (any 11-bit x), one more row for any y >= height.
+            rows = np.where(x < height, x, height) * 2048
+            table = np.full((height + 1, 2048), _dec.OUT_OF_BOUNDS, dtype=np.int64)
+            out_row, out_column = np.divmod(self._lut.reshape(height, width), self.out_width)
+            table[:height, :width] = np.where(
+                self._lut.reshape(height, width) >= 0,
+                out_row * stride_row + out_column * stride_column,
+                _dec.UNMAPPED,
+            )
+            payload_offset = channel
+            lut = table.reshape(-1).astype(np.int32)
+        cached = (rows.astype(np.int32), payload_offset.astype(np.int32), lut)
+        self._tables[key] = cached
+        return cached
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowResult:
+    """What one :meth:`Evt3Decoder.decode_window` call did.
+
+    Attributes:
+        complete: decoding stopped at the window's end: the next word would have set the time
+            beyond ``end_t_us``; that word and everything after it wait for the next window.
+            False: the input ran out first; push more and call again with the same histogram
+            to continue the same window.
+        events: CD events added to the histogram by this call.
+        triggers: every trigger edge this call decoded (``TRIGGER_DTYPE``), in stream order.
+        end_t_us: the window's end in force: the ``end_t_us`` asked for, or the time of the edge
+            that ended the window if earlier; None when neither is known yet.
+        closing_edge: index in ``triggers`` of the edge that set ``end_t_us`` (reported once, by
+            the call that decoded it), or None.
+        t_us: the decoder's sensor time after the call (None before the first TIME_HIGH).
+    """
+
+    complete: bool
+    events: int
+    triggers: npt.NDArray[np.void]
+    end_t_us: int | None
+    closing_edge: int | None
+    t_us: int | None
+
+
+_EDGE_MODES: Final[Mapping[str | None, int]] = {
+    None: _dec.EDGE_NONE,
+    "rising": _dec.EDGE_RISING,
+    "falling": _dec.EDGE_FALLING,
+    "any": _dec.EDGE_ANY,
+}
+_BAD_EDGE_MODE: Final = -99
+_HISTOGRAM_MAX: Final[Mapping[np.dtype[Any], int]] = {
+    np.dtype(np.uint16): 0xFFFF,
+    np.dtype(np.uint32): 0xFFFFFFFF,
+}
+
+
+class Evt3Decoder:
+    """A streaming EVT 3.0 decoder for one sensor of ``width`` x ``height`` pixels.
+
+    Three ways to decode share one state, so they can be mixed on one stream: :meth:`feed`
+    (to event arrays), :meth:`decode_window` (straight into a histogram, window by window) and
+    :meth:`scan_triggers` (time and trigger edges only). Input that :meth:`push` queued (or
+    that a window left over) is decoded first by whichever comes next.
+
+    Args:
+        width: sensor width in pixels (1280 for the EVK4); events with x >= width are dropped.
+        height: sensor height in pixels (720 for the EVK4); events with y >= height are dropped.
+    """
+
+    def __init__(self, width: int, height: int) -> None:
+        if not (0 < int(width) <= 2048 and 0 < int(height) <= 2048):
+            msg = f"sensor size {width}x{height} outside 1..2048 (EVT 3.0 has 11-bit addresses)"
+            raise ValueError(msg)
+        self.width: Final = int(width)
+        self.height: Final = int(height)
+        self._rows = _dec.row_table(self.width, self.height)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all state, pending input and statistics, as if newly made."""
+        self._state = _dec.new_state()
+        self._counts = np.zeros(_dec.C_SIZE, dtype=np.int64)
+        self._odd_byte = -1
+        self._bytes_fed = 0
+        self._pending: collections.deque[npt.NDArray[np.uint16]] = collections.deque()
+        self._pending_pos = 0
+        self._stage = np.empty(_dec.STAGE_CELLS, dtype=np.int32)
+        self._window_triggers = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)  # scratch
+        self._trigger_rows = np.empty(2 * _TRIGGER_START_ROWS, dtype=np.uint64)  # scratch
+
+    @property
+    def stats(self) -> Evt3Stats:
+        """A snapshot of what this decoder has seen (see :class:`Evt3Stats`)."""
+        counts = [int(c) for c in self._counts]
+        by_type = {
+            WORD_TYPE_NAMES.get(code, f"0x{code:X}"): counts[code] for code in range(16) if counts[code]
+        }
+        started = bool(self._state[_dec.S_STARTED])
+        return Evt3Stats(
+            bytes_fed=self._bytes_fed,
+            words=sum(counts[:16]) + counts[_dec.C_SKIPPED],
+            skipped_words=counts[_dec.C_SKIPPED],
+            words_by_type=by_type,
+            cd_events=counts[_dec.C_CD],
+            out_of_bounds=counts[_dec.C_OUT_OF_BOUNDS],
+            unmapped_events=counts[_dec.C_UNMAPPED],
+            trigger_edges=counts[_dec.C_TRIGGERS],
+            time_backwards=counts[_dec.C_TIME_BACKWARDS],
+            time_loops=counts[_dec.C_LOOPS],
+            unknown_words=sum(counts[code] for code in _UNKNOWN_TYPES),
+            started=started,
+            time_us=self._time_us(),
+            pending_bytes=self._pending_bytes(),
+        )
+
+    def _time_us(self) -> int | None:
+        return int(self._state[_dec.S_T]) if self._state[_dec.S_STARTED] else None
+
+    def _pending_bytes(self) -> int:
+        words = sum(chunk.size for chunk in self._pending) - self._pending_pos
+        return 2 * words + (1 if self._odd_byte >= 0 else 0)
+
+    def _take_words(self, data: Any) -> npt.NDArray[np.uint16]:
+        """Join ``data`` to a pending odd byte; return the whole words, keep a new odd byte."""
+        kind = type(data)
+        if self._odd_byte < 0 and (
+            kind is bytes
+            or kind is bytearray
+            or (kind is memoryview and data.format == "B" and data.ndim == 1 and data.c_contiguous)
+        ):
+            # The common case, a packet's bytes: viewed as words in one step.
+            size = len(data)
+            self._bytes_fed += size
+            if size % 2:
+                self._odd_byte = data[-1]
+            words = np.frombuffer(data, dtype=_WORD_DTYPE, count=size // 2)
+            if kind is not bytes and not words.flags.aligned:
+                words = words.copy()
+            return words
+        raw = _as_bytes(data)
+        self._bytes_fed += raw.size
+        if raw.size == 0:
+            return np.empty(0, dtype=np.uint16)
+        if self._odd_byte >= 0:
+            joined = np.empty(raw.size + 1, dtype=np.uint8)
+            joined[0] = self._odd_byte
+            joined[1:] = raw
+            raw = joined
+            self._odd_byte = -1
+        if raw.size % 2:
+            self._odd_byte = int(raw[-1])
+            raw = raw[:-1]
+        words = raw.view("<u2")
+        if not words.flags.aligned:
+            words = words.copy()
+        return words
+
+    def push(self, data: Any) -> None:
+        """Queue the next piece of the stream without decoding it.
+
+        Args:
+            data: as for :meth:`feed`. ``bytes`` are kept by reference; anything mutable is
+                copied, so the caller may reuse its buffer.
+        """
+        immutable = type(data) is bytes
+        words = self._take_words(data)
+        if words.size:
+            self._pending.append(words if immutable else words.copy())
+
+    def _drain(self, words: npt.NDArray[np.uint16]) -> list[tuple[npt.NDArray[np.uint16], int]]:
+        """The pending input then ``words``, as (words, start) pieces; the queue is emptied."""
+        pieces = []
+        first = True
+        while self._pending:
+            pieces.append((self._pending.popleft(), self._pending_pos if first else 0))
+            first = False
+        self._pending_pos = 0
+        if words.size:
+            pieces.append((words, 0))
+        self._state[_dec.S_LIMIT] = _dec.NO_LIMIT  # a window in progress is abandoned
+        return pieces
+
+    def feed(self, data: Any = b"") -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
+        """Decode the next piece of the stream (after any pending input) into event arrays.
+
+        Args:
+            data: the next bytes of the stream: bytes, bytearray, memoryview, array.array, a
+                uint8 ndarray, or a uint16 ndarray of little-endian words. Not kept.
+
+        Returns:
+            ``(cd, triggers)``: the CD events (``CD_DTYPE``) and trigger edges
+            (``TRIGGER_DTYPE``) completed by this piece, in stream order.
+        """
+        words = self._take_words(data)
+        if not self._pending:
+            return self._decode_to_arrays(words, 0)
+        cd_parts, trigger_parts = [], []
+        for piece, start in self._drain(words):
+            cd, triggers = self._decode_to_arrays(piece, start)
+            cd_parts.append(cd)
+            trigger_parts.append(triggers)
+        return np.concatenate(cd_parts), np.concatenate(trigger_parts)
+
+    def _decode_to_arrays(
+        self, words: npt.NDArray[np.uint16], pos: int
+    ) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
+        end = words.size
+        triggers = self._trigger_rows  # scratch; the rows found are copied out
+        if end - pos <= _SLICE_WORDS:
+            # The common case, a driver packet: one call, one plain allocation, no growth.
+            cd = np.empty(2 * (end - pos + 16), dtype=np.uint64)
+            done, n_cd, n_trig = _dec.decode_arrays(
+                words, pos, end, self.width, self._rows, cd, 0, triggers, 0, self._state, self._counts
+            )
+            if done == end:
+                cd.resize(2 * n_cd, refcheck=False)
+                return np.frombuffer(cd, CD_DTYPE), _trigger_records(triggers, n_trig)
+            rows = _Rows(cd)
+            pos = done
+        else:
+            rows = _Rows(np.empty(0, dtype=np.uint64), mapped_rows=_SLICE_WORDS + 16)
+            n_cd = n_trig = 0
+        while pos < end:
+            # One event per word at most, except vectors (checked by the kernel): a slice always
+            # fits, and memory grows with the output, not with the worst case of the input.
+            slice_end = min(end, pos + _SLICE_WORDS)
+            rows.reserve(n_cd + (slice_end - pos) + 16)
+            buffer = rows.buffer()
+            done, n_cd, n_trig = _dec.decode_arrays(
+                words, pos, slice_end, self.width, self._rows, buffer, n_cd, triggers, n_trig,
+                self._state, self._counts,
+            )  # fmt: skip
+            del buffer  # a mapped buffer cannot grow while a view of it is alive
+            if done < slice_end:
+                if 2 * n_trig == triggers.size:
+                    triggers = _grown(triggers)
+                else:  # vectors outran one event per word: room for 2 per word left in the slice
+                    rows.reserve(n_cd + 2 * (slice_end - done) + 16)
+            pos = done
+        return np.frombuffer(rows.finish(n_cd), CD_DTYPE), _trigger_records(triggers, n_trig)
+
+    def scan_triggers(self, data: Any = b"") -> npt.NDArray[np.void]:
+        """Decode the next piece of the stream for time and trigger edges only (no CD output).
+
+        Cheaper than :meth:`feed` (no event output is written); the decoder's state and
+        statistics (CD events included) come out as if the piece had been fed.
+
+        Args:
+            data: as for :meth:`feed`.
+
+        Returns:
+            The trigger edges (``TRIGGER_DTYPE``) in this piece, in stream order.
+        """
+        words = self._take_words(data)
+        if not self._pending:
+            return self._scan_piece(words, 0)
+        parts = [self._scan_piece(piece, start) for piece, start in self._drain(words)]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def _scan_piece(self, words: npt.NDArray[np.uint16], pos: int) -> npt.NDArray[np.void]:
+        triggers = self._trigger_rows  # scratch; the rows found are copied out
+        end = words.size
+        pos, n_trig = _dec.scan_triggers(
+            words, pos, end, self.width, self.height, triggers, 0, self._state, self._counts
+        )
+        while pos < end:
+            triggers = self._trigger_rows = _grown(triggers)
+            pos, n_trig = _dec.scan_triggers(
+                words, pos, end, self.width, self.height, triggers, n_trig, self._state, self._counts
+            )
+        return _trigger_records(triggers, n_trig)
+
+    def decode_window(
+        self,
+        histogram: npt.NDArray[np.uint16] | npt.NDArray[np.uint32],
+        pixel_map: PixelMap,
+        *,
+        end_t_us: int | None = None,
+        end_at_edge: str | None = None,
+        data: Any = None,
+    ) -> WindowResult:
+        """Decode pending input (and ``data``) straight into ``histogram``, up to a window end.
+
+        The window is ``(start, end]`` in sensor time, where the start is wherever the previous
+        window stopped: every CD event decoded before the stop is added to its output pixel's
+        ON or OFF count. Decoding stops before the first word that would set the sensor time
+        beyond the end, so every counted event has ``t <= end`` and nothing is skipped: that
+        word is the first of the next window. (Time words are the only words that change the
+        time, so events of the end microsecond are all in, wherever they sit.) If the time is
+        beyond the end when the call starts, nothing is decoded and the window is complete.
+        Before the stream's first TIME_HIGH there is no time: the words up to it are consumed.
+
+        The end is ``end_t_us``, or, with ``end_at_edge``, the time of the next trigger edge
+        of that kind (``"rising"``, ``"falling"`` or ``"any"``) if that comes first: the edge
+        is reported (``closing_edge``) and the window takes the events of the edge's
+        microsecond that follow it, then ends. With neither, the call decodes all input.
+        When the input runs out first, the result says ``complete=False`` and the edge-given
+        end is remembered: call again after pushing more input, with the same arguments and
+        histogram, to finish the same window. :meth:`feed` and :meth:`scan_triggers` abandon an
+        unfinished window.
+
+        Args:
+            histogram: the caller's counts, C-contiguous uint16 (saturating at 65535) or
+                uint32, shape (out_height, out_width, 2) with channel 0 ON and 1 OFF, or
+                (2, out_height, out_width), ON first. Added to, never cleared.
+            pixel_map: where sensor pixels go; its sensor size must be this decoder's.
+            end_t_us: the window's last microsecond (inclusive), or None.
+            end_at_edge: ``"rising"``, ``"falling"``, ``"any"`` or None.
+            data: the next piece of the stream, queued first as by :meth:`push`.
+
+        Returns:
+            What the call did (:class:`WindowResult`).
+        """
+        if data is not None:
+            self.push(data)
+        edge_mode = _EDGE_MODES.get(end_at_edge, _BAD_EDGE_MODE)
+        if edge_mode == _BAD_EDGE_MODE:
+            msg = f"end_at_edge must be 'rising', 'falling', 'any' or None, not {end_at_edge!r}"
+            raise ValueError(msg)
+        if pixel_map.sensor_width != self.width or pixel_map.sensor_height != self.height:
+            msg = (
+                f"pixel map is for a {pixel_map.sensor_width}x{pixel_map.sensor_height} sensor, "
+                f"the decoder for {self.width}x{self.height}"
+            )
+            raise ValueError(msg)
+        flat, stride_row, stride_column, on_offset, off_offset = _histogram_layout(histogram, pixel_map)
+        limit = _dec.NO_LIMIT if end_t_us is None else int(end_t_us)
+        earlier_edge_end = self._state.item(_dec.S_LIMIT)  # an edge met by an earlier call
+        n_trig, counted, closing, complete = self._run_window(
+            (flat, _HISTOGRAM_MAX[histogram.dtype]),
+            pixel_map._kernel_tables(stride_row, stride_column, on_offset, off_offset),
+            limit, edge_mode,
+        )  # fmt: skip
+        window_end = min(limit, earlier_edge_end, self._state.item(_dec.S_LIMIT))
+        rows = self._window_triggers
+        if closing >= 0:
+            window_end = min(window_end, rows.item(2 * closing))
+        return WindowResult(
+            complete=complete,
+            events=counted,
+            triggers=_trigger_records(rows, n_trig),
+            end_t_us=None if window_end == _dec.NO_LIMIT else window_end,
+            closing_edge=None if closing < 0 else closing,
+            t_us=self._state.item(_dec.S_T) if self._state.item(_dec.S_STARTED) else None,
+        )
+
+    def _run_window(
+        self,
+        output: tuple[npt.NDArray[Any], int],
+        tables: tuple[npt.NDArray[np.int32], npt.NDArray[np.int32], npt.NDArray[np.int32] | None],
+        limit: int,
+        edge_mode: int,
+    ) -> tuple[int, int, int, bool]:
+        """Run the histogram kernel over the pending input into ``self._window_triggers``.
+
+        Returns (trigger rows, events, closing row or -1, complete).
+        """
+        flat, max_count = output
+        row_offset, payload_offset, lut = tables
+        pending = self._pending
+        n_trig = counted = 0
+        closing = -1
+        while True:
+            words, pos = (pending[0], self._pending_pos) if pending else (_NO_WORDS, 0)
+            pos, events, n_trig, status, closing_here = _dec.decode_histogram(
+                words, pos, words.size, row_offset, payload_offset, lut, flat, max_count, self._stage,
+                limit, edge_mode, self._window_triggers, n_trig, self._state, self._counts,
+            )  # fmt: skip
+            counted += events
+            if closing < 0:
+                closing = closing_here
+            if pending:
+                if pos >= words.size:
+                    pending.popleft()
+                    self._pending_pos = 0
+                else:
+                    self._pending_pos = pos
+            if status == _dec.STOP_WINDOW_END:
+                return n_trig, counted, closing, True
+            if status == _dec.STOP_TRIGGERS_FULL:
+                self._window_triggers = _grown(self._window_triggers)
+            elif not pending:
+                return n_trig, counted, closing, False
+
+
+_NO_WORDS: Final = np.empty(0, dtype=np.uint16)
+
+
+_SLICE_WORDS: Final = 1 << 22  # words decoded per kernel call into arrays (64 MB of output room)
+
+
+class _Rows:
+    """A growing output buffer of 16-byte rows (CD or trigger records, as uint64 pairs).
+
+    Either a plain array (recycled heap memory: no page faults for small packets; grows by
+    copying, which only vector-dense streams need), or, for inputs of more than one slice, a
+    private anonymous memory map that grows and shrinks with ``mremap``: no copy, no
+    zero-fill, and pages that are never written never take memory.
+    """
+
+    def __init__(self, array: npt.NDArray[np.uint64], mapped_rows: int = 0) -> None:
+        self._map: mmap.mmap | None = None
+        self._array = array
+        self.capacity = array.size // 2
+        if mapped_rows and hasattr(mmap, "MAP_PRIVATE"):
+            self._map = mmap.mmap(-1, 16 * mapped_rows, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+            if hasattr(mmap, "MADV_HUGEPAGE"):
+                self._map.madvise(mmap.MADV_HUGEPAGE)
+            self.capacity = mapped_rows
+
+    def buffer(self) -> npt.NDArray[np.uint64]:
+        """The whole buffer as flat uint64 (two per row); drop it before :meth:`reserve`."""
+        if self._map is not None:
+            return np.frombuffer(self._map, dtype=np.uint64)
+        return self._array
+
+    def reserve(self, rows: int) -> None:
+        """Make room for at least ``rows`` rows, keeping the contents."""
+        if rows <= self.capacity:
+            return
+        capacity = max(int(rows), self.capacity * 3 // 2)
+        if self._map is not None:
+            self._map.resize(16 * capacity)
+        else:
+            grown = np.empty(2 * capacity, dtype=np.uint64)
+            grown[: self._array.size] = self._array
+            self._array = grown
+        self.capacity = capacity
+
+    def finish(self, rows: int) -> npt.NDArray[np.uint64]:
+        """The first ``rows`` rows, releasing the rest of the buffer."""
+        if self._map is not None:
+            self._map.resize(16 * max(rows, 1))
+            return np.frombuffer(self._map, dtype=np.uint64, count=2 * rows)
+        self._array.resize(2 * rows, refcheck=False)
+        return self._array
+
+
+def _trigger_records(rows: npt.NDArray[np.uint64], n: int) -> npt.NDArray[np.void]:
+    """The first ``n`` trigger rows of a kernel's scratch output, as a new TRIGGER_DTYPE array."""
+    if n == 0:
+        return np.empty(0, TRIGGER_DTYPE)
+    return np.frombuffer(rows[: 2 * n].copy(), TRIGGER_DTYPE)
+
+
+def _grown(rows: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """A copy of an output buffer with twice the room (an array that owns its memory)."""
+    grown = np.empty(2 * rows.size, dtype=rows.dtype)
+    grown[: rows.size] = rows
+    return grown
+
+
+def _histogram_layout(
+    histogram: npt.NDArray[Any], pixel_map: PixelMap
+) -> tuple[npt.NDArray[Any], int, int, int, int]:
+    """Check the histogram; return its flat view, row and column strides and channel offsets."""
+    if not isinstance(histogram, np.ndarray) or histogram.dtype not in _HISTOGRAM_MAX:
+        msg = "histogram must be a uint16 or uint32 numpy array"
+        raise TypeError(msg)
+    if not histogram.flags.c_contiguous or not histogram.flags.writeable:
+        raise ValueError("histogram must be C-contiguous and writeable")
+    height, width = pixel_map.out_height, pixel_map.out_width
+    if histogram.shape == (height, width, 2):
+        return histogram.reshape(-1), 2 * width, 2, 0, 1
+    if histogram.shape == (2, height, width):
+        return histogram.reshape(-1), width, 1, 0, height * width
+    msg = f"histogram shape {histogram.shape} is neither {(height, width, 2)} nor {(2, height, width)}"
+    raise ValueError(msg)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evt3Packet:
+    """One driver-like packet of an EVT 3.0 stream.
+
+    Attributes:
+        data: the packet's bytes (whole words; it may start at any word).
+        t_start_us: sensor time where the packet was opened (the previous cut), µs.
+        t_end_us: sensor time where it was cut, µs: the packet holds the stream up to a few
+            words before the word whose time reached ``t_end_us``.
+    """
+
+    data: bytes
+    t_start_us: int
+    t_end_us: int
+
+
+class Evt3Packetizer:
+    """Cut an EVT 3.0 stream into packets of about ``period_us`` of sensor time, as the driver does.
+
+    The ROS driver publishes the SDK buffers that arrived in ~1 ms of host time, so its packets
+    start at arbitrary words: inside a vector group, between a TIME_HIGH and its TIME_LOW, ...
+    This cuts where the sensor time reaches each multiple of ``period_us``, moved back by a
+    random 0..``max_shift_words`` words (seeded), never making a packet empty. Streams with
+    idle stretches give fewer, longer packets (a boundary is only cut where a time word is).
+    Mapping the cut times to host stamps (offset, drift, latency) is the caller's business.
+
+    Args:
+        period_us: packet length in sensor time (the driver's default is 1000).
+        max_shift_words: largest random shift of a cut, in words; 0 cuts exactly before the
+            time word that reached the boundary.
+        seed: seed of the shifts (None: not reproducible).
+    """
+
+    def __init__(self, period_us: int = 1000, *, max_shift_words: int = 64, seed: int | None = 0) -> None:
+        if period_us <= 0 or max_shift_words < 0:
+            msg = f"period_us={period_us} must be > 0 and max_shift_words={max_shift_words} >= 0"
+            raise ValueError(msg)
+        self.period_us: Final = int(period_us)
+        self.max_shift_words: Final = int(max_shift_words)
+        self._rng = np.random.default_rng(seed)
+        self._state = _dec.new_state()
+        self._words = np.empty(0, dtype=np.uint16)  # from the open packet's first word on
+        self._scanned = 0  # words of self._words the time scan has passed
+        self._odd_byte = b""
+        self._t_open_us: int | None = None
+
+    def push(self, data: Any) -> list[Evt3Packet]:
+        """Add the next piece of the stream; return the packets it completed.
+
+        Args:
+            data: bytes-like or a uint8/uint16 ndarray, as for :meth:`Evt3Decoder.feed`.
+        """
+        raw = self._odd_byte + _as_bytes(data).tobytes()
+        self._odd_byte = raw[len(raw) - len(raw) % 2 :]
+        new = np.frombuffer(raw, dtype="<u2", count=len(raw) // 2)
+        self._words = np.concatenate((self._words, new)) if self._words.size else new.copy()
+        packets: list[Evt3Packet] = []
+        cuts = np.empty(256, dtype=np.int64)
+        cut_times = np.empty(256, dtype=np.int64)
+        opened = 0  # first word of the open packet, in self._words
+        while True:
+            self._scanned, n = _dec.time_cuts(
+                self._words, self._scanned, self._words.size, self.period_us, cuts, cut_times, self._state
+            )
+            for k in range(n):
+                cut = int(cuts[k])
+                if self._t_open_us is None:
+                    # The first boundary after the stream's start: open the first packet there.
+                    self._t_open_us = int(cut_times[k]) - self.period_us
+                shift = int(self._rng.integers(0, self.max_shift_words + 1)) if self.max_shift_words else 0
+                cut = max(opened + 1, cut - shift)
+                if cut > opened and cut <= self._words.size:
+                    packets.append(
+                        Evt3Packet(self._words[opened:cut].tobytes(), self._t_open_us, int(cut_times[k]))
+                    )
+                    opened = cut
+                self._t_open_us = int(cut_times[k])
+            if self._scanned >= self._words.size:
+                break
+        self._words = self._words[opened:]
+        self._scanned -= opened
+        return packets
+
+    def flush(self) -> list[Evt3Packet]:
+        """Return what is left as a last packet (none if nothing is left); the stream ends here."""
+        if not self._words.size:
+            return []
+        t_now = int(self._state[_dec.S_T])
+        t_open = self._t_open_us if self._t_open_us is not None else t_now
+        packet = Evt3Packet(self._words.tobytes(), t_open, t_now)
+        self._words = np.empty(0, dtype=np.uint16)
+        self._scanned = 0
+        self._t_open_us = t_now
+        return [packet]
+
+
+def split_packets(
+    data: Any, period_us: int = 1000, *, max_shift_words: int = 64, seed: int | None = 0
+) -> list[Evt3Packet]:
+    """Cut a whole EVT 3.0 stream into driver-like packets (see :class:`Evt3Packetizer`)."""
+    packetizer = Evt3Packetizer(period_us, max_shift_words=max_shift_words, seed=seed)
+    return packetizer.push(data) + packetizer.flush()
+
+
+def readout_order(cd: npt.NDArray[np.void]) -> npt.NDArray[np.void]:
+    """Return ``cd`` sorted as the sensor reads events out: by time, then row, polarity, x.
+
+    The encoder keeps the order it is given; in this order, runs of neighbouring pixels in a
+    row become vector words, as on the EVK4. The sort is stable.
+
+    Args:
+        cd: events with fields t, x, y, p.
+
+    Returns:
+        A sorted copy.
+    """
+    order = np.lexsort((cd["x"], cd["p"], cd["y"], cd["t"]))
+    return cd[order]
+
+
+class Evt3Encoder:
+    """A streaming EVT 3.0 encoder that writes the words the way the EVK4 does.
+
+    It writes a TIME_HIGH every ``time_high_period_us`` of sensor time, idle time included (and
+    whenever the high part changes), a TIME_LOW whenever the time changes, an ADDR_Y after each
+    TIME_LOW and whenever the row changes, one ADDR_X per single event, VECT_BASE_X + VECT_12 +
+    VECT_12 + VECT_8 for a run of at least ``vector_min_events`` events of one time, row and
+    polarity with rising x inside one 32-pixel aligned block (a following block reuses the base),
+    an EXT_TRIGGER word per trigger edge (before CD events of the same time), and, with
+    ``erc_counters``, OTHERS 0x014 and 0x016 words with two CONTINUED_12 words each (the event
+    counts of the last 4096 µs) whenever the high part advances. The stream starts at sensor time
+    0: when the first item is later than 2^24 µs, TIME_HIGH words step through the wraps first,
+    so a decoder that starts with the stream unrolls the same absolute times.
+
+    Items are written in the order given, so decoding returns exactly the input. Times may step
+    back (a decoder counts it), but by at most 2^22 µs and never back across a 2^24 µs wrap.
+    Call :meth:`encode` repeatedly to stream; the calls join into one stream.
+
+    Args:
+        time_high_period_us: TIME_HIGH re-send period of sensor time (EVK4: 16); 0 sends one
+            only when the high part changes.
+        vector_min_events: shortest run written as vector words; 0 writes no vectors.
+        erc_counters: write the event-rate-controller counter words.
+    """
+
+    def __init__(
+        self, *, time_high_period_us: int = 16, vector_min_events: int = 4, erc_counters: bool = False
+    ) -> None:
+        if time_high_period_us < 0 or vector_min_events < 0:
+            msg = (
+                f"time_high_period_us={time_high_period_us} and vector_min_events="
+                f"{vector_min_events} must be >= 0"
+            )
+            raise Evt3Error(msg)
+        self._params = np.zeros(_enc.P_SIZE, dtype=np.int64)
+        self._params[_enc.P_TIME_HIGH_PERIOD_US] = time_high_period_us
+        self._params[_enc.P_VECTOR_MIN_EVENTS] = vector_min_events
+        self._params[_enc.P_ERC] = int(erc_counters)
+        self._state = _enc.new_encoder_state()
+
+    def encode(
+        self, cd: npt.NDArray[np.void] | None = None, triggers: npt.NDArray[np.void] | None = None
+    ) -> bytes:
+        """Encode the next CD events and trigger edges; return the words written, as bytes.
+
+        Args:
+            cd: CD events with fields t (µs), x, y (< 2048), p (0/1), in stream order, all at
+                or after the previous call's items (up to the allowed steps back).
+            triggers: trigger edges with fields t (µs), value (0/1), id (< 16), in time order;
+                merged with ``cd`` by time.
+
+        Returns:
+            The EVT 3.0 bytes (little-endian words).
+
+        Raises:
+            Evt3Error: a field is missing or out of range, or times the stream cannot carry.
+        """
+        cd_t, cd_x, cd_y, cd_p = _cd_columns(cd)
+        trig_t, trig_value, trig_id = _trigger_columns(triggers)
+        start_max = int(self._state[_enc.E_MAX_T_US]) if self._state[_enc.E_STARTED] else 0
+        for name, times in (("cd", cd_t), ("trigger", trig_t)):
+            bad = _enc.loop_order_violation(times, start_max)
+            if bad >= 0:
+                msg = (
+                    f"{name} time {int(times[bad])} µs at index {bad}: negative, or more than 2^22 µs "
+                    "(or across a 2^24 µs wrap) before an earlier item"
+                )
+                raise Evt3Error(msg)
+        if trig_t.size > 1 and np.any(np.diff(trig_t) < 0):
+            raise Evt3Error("trigger edges must be in time order")
+        items = cd_t.size + trig_t.size
+        if items == 0:
+            return b""
+        t_last = max(int(cd_t.max()) if cd_t.size else 0, int(trig_t.max()) if trig_t.size else 0)
+        period = int(self._params[_enc.P_TIME_HIGH_PERIOD_US])
+        t_first = min(int(cd_t.min()) if cd_t.size else t_last, int(trig_t.min()) if trig_t.size else t_last)
+        span = max(0, t_last - (start_max if self._state[_enc.E_STARTED] else t_first))
+        high_changes = span // 4096 + 2
+        estimate = 3 * cd_t.size + 4 * trig_t.size + (span // period if period else 0) + 7 * high_changes
+        estimate += (t_last >> 12) // 1024 + 64
+        while True:
+            out = np.empty(estimate, dtype=np.uint16)
+            state = self._state.copy()
+            n = _enc.encode_kernel(
+                cd_t, cd_x, cd_y, cd_p, trig_t, trig_value, trig_id, out, state, self._params
+            )
+            if n >= 0:
+                self._state = state
+                return out[:n].tobytes()
+            estimate *= 2
+
+
+def _field(array: npt.NDArray[np.void], name: str, what: str) -> npt.NDArray[Any]:
+    if array.dtype.names is None or name not in array.dtype.names:
+        msg = f"{what} needs a field {name!r} (has {array.dtype.names})"
+        raise Evt3Error(msg)
+    return array[name]
+
+
+def _cd_columns(
+    cd: npt.NDArray[np.void] | None,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint16], npt.NDArray[np.uint16], npt.NDArray[np.uint8]]:
+    if cd is None:
+        return (
+            np.empty(0, np.int64),
+            np.empty(0, np.uint16),
+            np.empty(0, np.uint16),
+            np.empty(0, np.uint8),
+        )
+    cd = np.asarray(cd).reshape(-1)
+    t = np.ascontiguousarray(_field(cd, "t", "cd"), dtype=np.int64)
+    x = _field(cd, "x", "cd")
+    y = _field(cd, "y", "cd")
+    p = _field(cd, "p", "cd")
+    for name, values, limit in (("x", x, 2048), ("y", y, 2048), ("p", p, 2)):
+        if values.size and (int(values.min()) < 0 or int(values.max()) >= limit):
+            msg = (
+                f"cd field {name} must lie in 0..{limit - 1} (EVT 3.0), "
+                f"got {int(values.min())}..{int(values.max())}"
+            )
+            raise Evt3Error(msg)
+    return (
+        t,
+        np.ascontiguousarray(x, dtype=np.uint16),
+        np.ascontiguousarray(y, dtype=np.uint16),
+        np.ascontiguousarray(p, dtype=np.uint8),
+    )
+
+
+def _trigger_columns(
+    triggers: npt.NDArray[np.void] | None,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
+    if triggers is None:
+        return np.empty(0, np.int64), np.empty(0, np.uint8), np.empty(0, np.uint8)
+    triggers = np.asarray(triggers).reshape(-1)
+    t = np.ascontiguousarray(_field(triggers, "t", "triggers"), dtype=np.int64)
+    value = _field(triggers, "value", "triggers")
+    channel = (
+        triggers["id"]
+        if triggers.dtype.names is not None and "id" in triggers.dtype.names
+        else np.zeros(t.size, np.uint8)
+    )
+    for name, values, limit in (("value", value, 2), ("id", channel, 16)):
+        if values.size and (int(values.min()) < 0 or int(values.max()) >= limit):
+            msg = (
+                f"trigger field {name} must lie in 0..{limit - 1}, "
+                f"got {int(values.min())}..{int(values.max())}"
+            )
+            raise Evt3Error(msg)
+    return t, np.ascontiguousarray(value, dtype=np.uint8), np.ascontiguousarray(channel, dtype=np.uint8)
+
+
+def encode_evt3(
+    cd: npt.NDArray[np.void] | None = None,
+    triggers: npt.NDArray[np.void] | None = None,
+    *,
+    time_high_period_us: int = 16,
+    vector_min_events: int = 4,
+    erc_counters: bool = False,
+) -> bytes:
+    """Encode CD events and trigger edges as one EVT 3.0 stream, as the EVK4 writes it.
+
+    A one-call :class:`Evt3Encoder`; see there for the words written and the order rules.
+
+    Args:
+        cd: CD events with fields t (µs), x, y, p, in stream order (e.g. :func:`readout_order`).
+        triggers: trigger edges with fields t (µs), value and optionally id (default 0), in time
+            order.
+        time_high_period_us: TIME_HIGH re-send period (EVK4: 16 µs); 0: only on change.
+        vector_min_events: shortest row run written as vector words; 0: no vectors.
+        erc_counters: write ERC counter words (OTHERS + CONTINUED_12) every 4096 µs.
+
+    Returns:
+        The EVT 3.0 bytes.
+
+    Raises:
+        Evt3Error: a field is missing or out of range, or times the stream cannot carry.
+    """
+    encoder = Evt3Encoder(
+        time_high_period_us=time_high_period_us,
+        vector_min_events=vector_min_events,
+        erc_counters=erc_counters,
+    )
+    return encoder.encode(cd, triggers)

@@ -1,0 +1,1 @@
+"""The synchronization commands: ``enavi-convert``, ``enavi-dataset``, ``enavi-calibrate``."""
