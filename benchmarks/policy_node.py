@@ -181,7 +181,8 @@ def run_node(model: Path, duration_s: float, threads: int) -> dict[str, float]:
     from rclpy.context import Context  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
 
-    from enavi_policy.runtime.policy_node import COMMAND_QOS, PolicyNode  # noqa: PLC0415
+    from enavi_common.driving_node import COMMAND_QOS  # noqa: PLC0415
+    from enavi_policy.runtime.policy_node import PolicyNode  # noqa: PLC0415
 
     context = Context()
     rclpy.init(context=context)

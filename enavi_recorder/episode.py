@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import functools
-import importlib.metadata
 import re
 import shutil
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from enavi_common.version import software_version
 from enavi_recorder.bag import YAML_DUMPER, write_text_atomically
 from enavi_recorder.config import EpisodeInfo
 
@@ -38,7 +38,6 @@ __all__ = [
     "Sidecar",
     "disk_free_bytes",
     "next_episode_name",
-    "software_version",
 ]
 
 SIDECAR_NAME = "enavi_episode.yaml"
@@ -61,15 +60,6 @@ UNFINISHED_REASON = "recording did not finish: the recorder stopped before closi
 
 
 @functools.cache
-def software_version() -> str:
-    """The ``software`` value: ``enavi <version>``."""
-    try:
-        version = importlib.metadata.version("enavi")
-    except importlib.metadata.PackageNotFoundError:
-        version = "unknown"
-    return f"enavi {version}"
-
-
 def disk_free_bytes(folder: Path) -> int:
     """Free bytes on the filesystem that holds ``folder`` (or its nearest existing parent)."""
     probe = Path(folder).expanduser().absolute()

@@ -35,38 +35,24 @@ import math
 from collections.abc import Sequence
 
 from enavi_common.cli import EnaviError
+from enavi_common.driving import ZERO, Velocity, slew_velocity
 from enavi_common.node_support import check_parameters, parameter
 
 __all__ = [
-    "ZERO",
     "ButtonAction",
     "ButtonPress",
     "TeleopConfig",
     "TeleopCore",
     "TeleopError",
     "TickResult",
-    "Velocity",
     "axis_value",
     "button_pressed",
     "shape_axis",
-    "slew",
 ]
 
 
 class TeleopError(EnaviError):
     """A teleop configuration or device problem a user can act on."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Velocity:
-    """A planar velocity command (REP-103: x forward, yaw left-positive)."""
-
-    linear_mps: float = 0.0
-    angular_rps: float = 0.0
-
-
-ZERO = Velocity()
-"""The stop command."""
 
 
 class ButtonAction(enum.Enum):
@@ -242,34 +228,6 @@ def shape_axis(value: float, dead_zone: float, expo: float) -> float:
     return math.copysign(min(1.0, magnitude), value)
 
 
-def slew(current: float, target: float, accel: float, decel: float, dt_s: float) -> float:
-    """Move ``current`` towards ``target`` within the acceleration limits over ``dt_s``.
-
-    Growing ``|value|`` is limited by ``accel``, shrinking it (towards zero, and down to zero
-    before a sign change) by ``decel``, both per second.
-
-    Args:
-        current: the value now.
-        target: the value wanted.
-        accel: largest rate of increase of the magnitude, units/s.
-        decel: largest rate of decrease of the magnitude, units/s.
-        dt_s: time step, s (>= 0).
-
-    Returns:
-        The next value.
-    """
-    if target == current:
-        return current
-    if current != 0.0 and (target * current < 0.0 or abs(target) < abs(current)):
-        stop_at = 0.0 if target * current < 0.0 else target
-        step = decel * dt_s
-        if abs(stop_at - current) > step:
-            return current - math.copysign(step, current)
-        return stop_at
-    step = accel * dt_s
-    return current + max(-step, min(step, target - current))
-
-
 class TeleopCore:
     """The teleop state machine; one instance per node, fed from one thread.
 
@@ -368,22 +326,7 @@ class TeleopCore:
             else:  # a late tick may not buy a larger step than two periods' worth
                 dt_s = min(max(now_s - previous_tick_s, 0.0), 2.0 * cfg.period_s)
             wanted = self.target()
-            self._command = Velocity(
-                slew(
-                    self._command.linear_mps,
-                    wanted.linear_mps,
-                    cfg.max_linear_accel_mps2,
-                    cfg.max_linear_decel_mps2,
-                    dt_s,
-                ),
-                slew(
-                    self._command.angular_rps,
-                    wanted.angular_rps,
-                    cfg.max_angular_accel_rps2,
-                    cfg.max_angular_decel_rps2,
-                    dt_s,
-                ),
-            )
+            self._command = slew_velocity(self._command, wanted, cfg, dt_s)
             self._driving = True
             return TickResult(self._command, heartbeat)
         return TickResult(self._stop(), heartbeat)

@@ -42,14 +42,14 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
 from enavi_common.cli import command
+from enavi_common.driving import Velocity
+from enavi_common.driving_node import COMMAND_QOS, send_last_command, velocity_message
 from enavi_common.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
-from enavi_teleop.core import ButtonAction, ButtonPress, TeleopConfig, TeleopCore, TeleopError, Velocity
+from enavi_teleop.core import ButtonAction, ButtonPress, TeleopConfig, TeleopCore, TeleopError
 from enavi_teleop.joystick_device import JoystickDevice
 
-__all__ = ["COMMAND_QOS", "TeleopNode", "TeleopNodeConfig", "main", "velocity_message"]
+__all__ = ["ACTIVE_QOS", "TeleopNode", "TeleopNodeConfig", "main"]
 
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-"""Commands: reliable, depth 10 (docs/CONTRACTS.md)."""
 ACTIVE_QOS = QoSProfile(
     depth=1,
     reliability=ReliabilityPolicy.RELIABLE,
@@ -58,22 +58,6 @@ ACTIVE_QOS = QoSProfile(
 )
 """The teleop heartbeat: status QoS, reliable + transient_local."""
 _REOPEN_PERIOD_S = 1.0
-
-
-def velocity_message(velocity: Velocity, stamped: bool, frame_id: str, clock: Clock) -> Twist | TwistStamped:
-    """``velocity`` as the base wants it: a ``Twist``, or a ``TwistStamped`` stamped now in ``frame_id``.
-
-    Shared by every node that drives the base (enavi-teleop, enavi-policy-node).
-    """
-    twist = Twist()
-    twist.linear.x = velocity.linear_mps
-    twist.angular.z = velocity.angular_rps
-    if not stamped:
-        return twist
-    message = TwistStamped(twist=twist)
-    message.header.stamp = clock.now().to_msg()
-    message.header.frame_id = frame_id
-    return message
 
 
 @dataclasses.dataclass(frozen=True)
@@ -314,10 +298,7 @@ class TeleopNode(Node):
 
     def destroy_node(self) -> None:
         """Send the last zero if the operator was driving, close the device, then go."""
-        if self.context.ok():
-            last = self.core.shutdown()
-            if last is not None:
-                self._publish_command(last)
+        send_last_command(self.context, self.core.shutdown, self._publish_command)
         if self._device is not None:
             self._device.close()
         super().destroy_node()

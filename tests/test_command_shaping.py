@@ -7,8 +7,8 @@ import math
 
 import pytest
 
+from enavi_common.driving import ZERO, Velocity, clamp_velocity
 from enavi_policy.runtime.command_shaping import (
-    ZERO,
     CommandConfig,
     CommandShaper,
     GateState,
@@ -16,8 +16,6 @@ from enavi_policy.runtime.command_shaping import (
     PolicyCommandCore,
     PolicyCommandError,
     TeleopGate,
-    Velocity,
-    clamp_velocity,
 )
 
 PERIOD_S = 1.0 / 30.0

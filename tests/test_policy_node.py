@@ -27,8 +27,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
+from enavi_common.driving_node import COMMAND_QOS
 from enavi_policy.runtime.command_shaping import CommandConfig, PolicyCommandError
-from enavi_policy.runtime.policy_node import COMMAND_QOS, ORACLE_TRUTH_QOS, PolicyNode, PolicyNodeConfig, main
+from enavi_policy.runtime.policy_node import ORACLE_TRUTH_QOS, PolicyNode, PolicyNodeConfig, main
 from enavi_policy.runtime.policy_runner import OnnxPolicyRunner, PolicyRunnerError
 from enavi_teleop.node import ACTIVE_QOS, TeleopNode
 from enavi_testing.tiny_onnx import build_tiny_policy, tiny_policy_reference

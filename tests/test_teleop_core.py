@@ -8,17 +8,15 @@ import math
 
 import pytest
 
+from enavi_common.driving import ZERO, Velocity, slew
 from enavi_teleop.core import (
-    ZERO,
     ButtonAction,
     TeleopConfig,
     TeleopCore,
     TeleopError,
-    Velocity,
     axis_value,
     button_pressed,
     shape_axis,
-    slew,
 )
 
 # Xbox layout (the defaults): LB = 4 deadman, RB = 5 turbo, left stick Y = axis 1, right stick X = 3.

@@ -24,8 +24,9 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
+from enavi_common.driving_node import COMMAND_QOS
 from enavi_teleop.core import TeleopConfig, TeleopError
-from enavi_teleop.node import ACTIVE_QOS, COMMAND_QOS, TeleopNode, TeleopNodeConfig, main
+from enavi_teleop.node import ACTIVE_QOS, TeleopNode, TeleopNodeConfig, main
 
 pytestmark = pytest.mark.ros
 

@@ -40,8 +40,9 @@ import safetensors.torch
 import torch
 
 from enavi_common.cli import atomic_output
+from enavi_common.version import software_version
 from enavi_policy.errors import PolicyError
-from enavi_policy.model.configuration import Modality, PolicyConfig, TrainConfig, software_version
+from enavi_policy.model.configuration import Modality, PolicyConfig, TrainConfig
 from enavi_policy.model.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
 
 __all__ = [

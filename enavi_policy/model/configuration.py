@@ -18,7 +18,6 @@ is an error, not a silently ignored setting.
 from __future__ import annotations
 
 import dataclasses
-import importlib.metadata
 import json
 import math
 from collections.abc import Mapping
@@ -37,7 +36,6 @@ __all__ = [
     "PolicyConfig",
     "TrainConfig",
     "load_config_file",
-    "software_version",
 ]
 
 Modality = Literal["rgb", "event", "fusion"]
@@ -50,14 +48,6 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 """Per-channel standard deviation of ImageNet RGB in [0, 1]."""
 
 _ConfigT = TypeVar("_ConfigT", bound="_Config")
-
-
-def software_version() -> str:
-    """``"enavi <version>"`` of the installed package (``"enavi unknown"`` from a bare checkout)."""
-    try:
-        return f"enavi {importlib.metadata.version('enavi')}"
-    except importlib.metadata.PackageNotFoundError:
-        return "enavi unknown"
 
 
 def _fail(field: str, value: object, reason: str) -> PolicyError:

@@ -44,6 +44,7 @@ import torch
 from torch import nn
 
 from enavi_common.cli import atomic_output, command
+from enavi_common.version import software_version
 from enavi_policy.errors import PolicyError
 from enavi_policy.model.checkpoint import (
     checkpoint_sha256,
@@ -52,7 +53,6 @@ from enavi_policy.model.checkpoint import (
     resolve_checkpoint,
     save_checkpoint,
 )
-from enavi_policy.model.configuration import software_version
 from enavi_policy.model.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
 
 __all__ = [

@@ -30,14 +30,12 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 
 from enavi_common.cli import EnaviError
+from enavi_common.driving import ZERO, Velocity, clamp_velocity, slew_velocity
 from enavi_common.node_support import check_parameters, parameter
-from enavi_teleop.core import ZERO, Velocity, slew  # one command type and acceleration limit for both
 
 __all__ = [
-    "ZERO",
     "CommandConfig",
     "CommandShaper",
     "Decision",
@@ -47,8 +45,6 @@ __all__ = [
     "PolicyCommandCore",
     "PolicyCommandError",
     "TeleopGate",
-    "Velocity",
-    "clamp_velocity",
 ]
 
 _REPEAT_AFTER_PERIODS = 0.9  # a tick repeats the command when nothing went out for this long
@@ -112,17 +108,6 @@ class CommandConfig:
         return 1.0 / self.publish_rate_hz
 
 
-def clamp_velocity(velocity: Velocity, max_linear_mps: float, max_angular_rps: float) -> Velocity:
-    """Clip each axis to its limit; NaN or infinite values become 0."""
-
-    def clip(value: float, limit: float) -> float:
-        if not math.isfinite(value):
-            return 0.0
-        return max(-limit, min(limit, value))
-
-    return Velocity(clip(velocity.linear_mps, max_linear_mps), clip(velocity.angular_rps, max_angular_rps))
-
-
 class CommandShaper:
     """Clamp, smooth and rate-limit a stream of targets; :meth:`reset` puts it back at rest."""
 
@@ -159,22 +144,7 @@ class CommandShaper:
                     self._smoothed.angular_rps + alpha * (wanted.angular_rps - self._smoothed.angular_rps),
                 )
             wanted = self._smoothed
-        self.current = Velocity(
-            slew(
-                self.current.linear_mps,
-                wanted.linear_mps,
-                cfg.max_linear_accel_mps2,
-                cfg.max_linear_decel_mps2,
-                dt_s,
-            ),
-            slew(
-                self.current.angular_rps,
-                wanted.angular_rps,
-                cfg.max_angular_accel_rps2,
-                cfg.max_angular_decel_rps2,
-                dt_s,
-            ),
-        )
+        self.current = slew_velocity(self.current, wanted, cfg, dt_s)
         return self.current
 
 

@@ -64,14 +64,10 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
 from enavi_common.cli import command
+from enavi_common.driving import Velocity
+from enavi_common.driving_node import COMMAND_QOS, send_last_command, velocity_message
 from enavi_common.node_support import check_parameters, declare_config, parameter, parameter_help, run_node
-from enavi_policy.runtime.command_shaping import (
-    CommandConfig,
-    Mode,
-    PolicyCommandCore,
-    PolicyCommandError,
-    Velocity,
-)
+from enavi_policy.runtime.command_shaping import CommandConfig, Mode, PolicyCommandCore, PolicyCommandError
 from enavi_policy.runtime.policy_runner import (
     MODALITY_INPUTS,
     PolicyRunner,
@@ -79,7 +75,6 @@ from enavi_policy.runtime.policy_runner import (
     image_to_array,
     load_runner,
 )
-from enavi_teleop.node import COMMAND_QOS, velocity_message  # one command QoS for both drivers of the base
 
 __all__ = ["PolicyAnswer", "PolicyNode", "PolicyNodeConfig", "main"]
 
@@ -581,10 +576,7 @@ class PolicyNode(Node):
     def destroy_node(self) -> None:
         """Stop inference, send one zero if the policy was driving, then go."""
         self._worker.stop()
-        if self.context.ok():
-            last = self.core.shutdown()
-            if last is not None:
-                self._publish_command(last)
+        send_last_command(self.context, self.core.shutdown, self._publish_command)
         super().destroy_node()
 
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import dataclasses
-import importlib.metadata
 import multiprocessing
 import sys
 import time
@@ -35,6 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from enavi_common.cli import EXIT_FAILURE, EnaviError, command
+from enavi_common.version import software_version
 from enavi_sync.core.episode_source import (
     EpisodeSource,
     find_episodes,
@@ -59,14 +59,6 @@ GROUND_TRUTH_ROWS: dict[str, tuple[tuple[int, ...], Any]] = {
     "person_bearing_rad": ((), np.float32),
 }
 """Ground-truth datasets of simulated episodes (``ground_truth/<key>``), one row per frame."""
-
-
-def software_version() -> str:
-    """``"enavi <version>"`` for provenance attributes."""
-    try:
-        return f"enavi {importlib.metadata.version('enavi')}"
-    except importlib.metadata.PackageNotFoundError:
-        return "enavi (not installed)"
 
 
 def sync_params_record(params: SyncParams, calibration: Calibration | None) -> dict[str, Any]:
