@@ -7,6 +7,7 @@
     enavi-bench policy [options]    # policy training and inference (benchmarks.policy)
     enavi-bench recorder [options]  # recording the robot's full-rate streams (benchmarks.recorder)
     enavi-bench sim    [options]    # synthetic world speed, sim-s per wall-s (benchmarks.sim)
+    enavi-bench policy-node [options]  # observation -> Twist latency of the node (benchmarks.policy_node)
 
 Each subcommand lives in its own module, imported only when asked for, with a
 ``main(argv: list[str] | None = None) -> int`` that parses the remaining arguments itself
@@ -32,6 +33,7 @@ SUBCOMMANDS: Final = {
     "policy": ("benchmarks.policy", "policy training throughput and inference latency"),
     "recorder": ("benchmarks.recorder", "recording the robot's full-rate streams: messages lost, CPU"),
     "sim": ("benchmarks.sim", "synthetic world speed: simulated seconds per wall second"),
+    "policy-node": ("benchmarks.policy_node", "enavi-policy-node's observation -> Twist latency"),
 }
 """Subcommand -> (module with ``main(argv)``, one-line description)."""
 

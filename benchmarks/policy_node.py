@@ -1,7 +1,6 @@
-"""Observation -> Twist latency of enavi-policy-node, measured with real ONNX models on this machine.
+"""``enavi-bench policy-node``: observation -> Twist latency of enavi-policy-node, with real ONNX models.
 
-    .venv/bin/python benchmarks/policy_node.py [--duration-s 20] [--repeats 3] [--threads 2]
-        [--model FUSION.onnx]
+    enavi-bench policy-node [--duration-s 20] [--repeats 3] [--threads 1,2] [--model FUSION.onnx]
 
 What it does, per model and repeat:
 
@@ -44,6 +43,8 @@ from typing import Any
 
 import numpy as np
 
+from enavi_common.cli import EnaviError, command
+
 HEIGHT, WIDTH = 180, 320
 RATE_HZ = 30.0
 
@@ -55,6 +56,10 @@ def build_fusion_model(path: Path) -> Path:
     from torchvision.models import mobilenet_v3_small  # noqa: PLC0415
 
     class FusionStandIn(torch.nn.Module):
+        mean: torch.Tensor
+        std: torch.Tensor
+        scale: torch.Tensor
+
         def __init__(self) -> None:
             super().__init__()
             self.rgb_encoder = mobilenet_v3_small(weights=None).features  # (B, 576, h, w)
@@ -86,6 +91,7 @@ def build_fusion_model(path: Path) -> Path:
         program = torch.onnx.export(
             module, (rgb, events), input_names=["rgb", "events"], output_names=["action"], dynamo=True
         )
+    assert program is not None  # dynamo export returns the program
     model = program.model_proto
     onnx.helper.set_model_props(
         model,
@@ -128,6 +134,7 @@ def feed(duration_s: float) -> int:
     from enavi_msgs.msg import SyncedObservation  # noqa: PLC0415
     from rclpy.executors import ExternalShutdownException  # noqa: PLC0415
     from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: PLC0415
+    from rclpy.utilities import try_shutdown  # noqa: PLC0415
 
     rclpy.init()
     node = rclpy.create_node("bench_feeder")
@@ -170,7 +177,7 @@ def feed(duration_s: float) -> int:
         pass  # terminated by the benchmark: the normal end
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return 0
 
 
@@ -180,6 +187,7 @@ def run_node(model: Path, duration_s: float, threads: int) -> dict[str, float]:
     from geometry_msgs.msg import Twist  # noqa: PLC0415
     from rclpy.context import Context  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    from rclpy.utilities import try_shutdown  # noqa: PLC0415
 
     from enavi_common.driving_node import COMMAND_QOS  # noqa: PLC0415
     from enavi_policy.runtime.policy_node import PolicyNode  # noqa: PLC0415
@@ -208,7 +216,7 @@ def run_node(model: Path, duration_s: float, threads: int) -> dict[str, float]:
     executor.add_node(policy)
     executor.add_node(listener)
     feeder = subprocess.Popen(
-        [sys.executable, __file__, "--feed", "3600"],
+        [sys.executable, "-m", "benchmarks.policy_node", "--feed", "3600"],
         env={k: v for k, v in os.environ.items() if k != "_ROS_WHEELS_BOOTSTRAP_COMPLETE"},
     )
     try:
@@ -230,14 +238,22 @@ def run_node(model: Path, duration_s: float, threads: int) -> dict[str, float]:
         executor.shutdown()
         policy.destroy_node()
         listener.destroy_node()
-        rclpy.try_shutdown(context=context)
+        try_shutdown(context=context)
     stats["twists_received"] = float(twists)
     return stats
 
 
-def main() -> int:
-    """Build the models, time bare inference, run the node per model and repeat, print a table."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+@command("enavi-bench policy-node")
+def main(argv: list[str] | None = None) -> int:
+    """Build the models, time bare inference, run the node per model and repeat, print a table.
+
+    Args:
+        argv: the arguments after ``policy-node`` (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status.
+    """
+    parser = argparse.ArgumentParser(prog="enavi-bench policy-node", description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration-s", type=float, default=20.0, help="measured seconds per run")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", default="1,2", help="ONNX Runtime intra-op thread counts to compare")
@@ -245,7 +261,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="also write the results here")
     parser.add_argument("--model", type=Path, help="an exported model to time instead of the stand-in")
     parser.add_argument("--feed", type=float, help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.feed is not None:
         return feed(args.feed)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -262,8 +278,8 @@ def main() -> int:
     }
     with tempfile.TemporaryDirectory() as folder:
         if args.model is not None and not args.model.is_file():
-            print(f"bench_policy_node: --model {args.model}: no such file", file=sys.stderr)
-            return 1
+            msg = f"--model {args.model}: no such file"
+            raise EnaviError(msg)
         fusion = args.model if args.model is not None else build_fusion_model(Path(folder) / "fusion.onnx")
         results["model"] = str(args.model) if args.model is not None else "fusion stand-in (random weights)"
         tiny = build_tiny_policy(Path(folder) / "tiny.onnx", height=HEIGHT, width=WIDTH)

@@ -389,7 +389,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-@command("enavi-recorder-bench")
+@command("enavi-bench recorder")
 def main(argv: list[str] | None = None) -> int:
     """Run the recording benchmark (or, with the hidden ``--publish``, its drivers process)."""
     arguments = _parser().parse_args(argv)

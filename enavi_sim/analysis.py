@@ -15,7 +15,7 @@ Three measures, the ones the tests and the README state:
   histogram box-filtered over a person-sized window; recall = frames whose peak lies inside the
   person's true box. Also the ratio of event density inside the box to outside.
 
-``python -m enavi_sim.analysis DIR`` prints them for every episode folder in DIR.
+``enavi-sim-analysis DIR`` prints them for every episode folder in DIR.
 """
 
 from __future__ import annotations
@@ -421,7 +421,7 @@ def lesson_report(folder: Path, *, hog_every: int = 3) -> dict[str, Any]:
 @command("enavi-sim-analysis")
 def main(argv: list[str] | None = None) -> int:
     """Print the lesson measures of every person episode under DIR."""
-    parser = argparse.ArgumentParser(prog="python -m enavi_sim.analysis", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="enavi-sim-analysis", description=__doc__.split("\n")[0])
     parser.add_argument("folder", type=Path, help="an episode folder, or a folder of them")
     parser.add_argument("--hog-every", type=int, default=3, help="run the HOG detector on every n-th frame")
     args = parser.parse_args(argv)
