@@ -44,7 +44,7 @@ from enavi_common.cli import command
 from enavi_common.node_support import run_node
 from enavi_sync.core.episode_source import event_packet_in
 from enavi_sync.core.homography import load_calibration
-from enavi_sync.core.sync_params import NodeParams, SyncError, SyncParams, field_descriptions
+from enavi_sync.core.sync_params import NodeParams, SyncParams, field_descriptions
 from enavi_sync.core.synchronizer import (
     SYNC_FIXED_WINDOW,
     SYNC_HOST_TIME,
@@ -52,6 +52,7 @@ from enavi_sync.core.synchronizer import (
     SyncedFrame,
     Synchronizer,
 )
+from enavi_sync.errors import SyncError
 
 __all__ = ["SyncNode", "main", "observation_arrays", "observation_message", "parameters_help"]
 

@@ -10,7 +10,8 @@ import pytest
 from enavi_sync.core.clock_map import ClockMap
 from enavi_sync.core.frame_matcher import FrameMatcher
 from enavi_sync.core.labels import EMPTY_HOLD, EMPTY_INTERPOLATE, WindowAverager
-from enavi_sync.core.sync_params import SyncError, SyncParams, load_params_file
+from enavi_sync.core.sync_params import SyncParams, load_params_file
+from enavi_sync.errors import SyncError
 from enavi_sync.formats import episode_file as ef
 
 HOST0_NS = 1_700_000_000_000_000_000

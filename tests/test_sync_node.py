@@ -156,7 +156,7 @@ def test_node_publishes_diagnostics_and_refuses_bad_parameters(
 ) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from enavi_sync.core.sync_params import SyncError
+    from enavi_sync.errors import SyncError
     from enavi_sync.node import SyncNode
 
     with pytest.raises(SyncError, match="window_mode = 'sometimes' must be one of"):

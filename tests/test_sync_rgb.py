@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from enavi_sync.core.rgb import RgbWarper, event_to_output, image_to_rgb, uncalibrated_homography
-from enavi_sync.core.sync_params import SyncError
+from enavi_sync.errors import SyncError
 
 
 def _smooth_image(height: int = 64, width: int = 96) -> np.ndarray:

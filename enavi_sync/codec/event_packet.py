@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import struct
 
-from enavi_sync.core.sync_params import SyncError
+from enavi_sync.errors import SyncError
 
 __all__ = ["EventPacketView", "parse_event_packet", "serialize_event_packet"]
 

@@ -50,8 +50,9 @@ from enavi_sync.codec.event_packet import parse_event_packet
 from enavi_sync.core.episode_source import feed_message, load_ground_truth, open_source, raw_messages
 from enavi_sync.core.homography import Calibration, save_calibration
 from enavi_sync.core.rgb import image_to_rgb, uncalibrated_homography
-from enavi_sync.core.sync_params import SyncError, SyncParams, load_params_file
+from enavi_sync.core.sync_params import SyncParams, load_params_file
 from enavi_sync.core.synchronizer import ImageData, SyncedFrame, Synchronizer
+from enavi_sync.errors import SyncError
 
 __all__ = [
     "CalibrationError",

@@ -44,8 +44,9 @@ from enavi_sync.core.episode_source import (
 )
 from enavi_sync.core.homography import Calibration, load_calibration
 from enavi_sync.core.rgb import event_box_to_output
-from enavi_sync.core.sync_params import SyncError, SyncParams, load_params_file
+from enavi_sync.core.sync_params import SyncParams, load_params_file
 from enavi_sync.core.synchronizer import SyncedFrame, Synchronizer
+from enavi_sync.errors import SyncError
 from enavi_sync.formats import dataset
 from enavi_sync.formats import episode_file as ef
 

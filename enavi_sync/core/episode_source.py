@@ -24,8 +24,9 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from enavi_msgs_py import typestore
 from enavi_sync.codec.event_packet import parse_event_packet
-from enavi_sync.core.sync_params import SyncError, SyncParams
+from enavi_sync.core.sync_params import SyncParams
 from enavi_sync.core.synchronizer import EventPacketIn, ImageData, SyncedFrame, Synchronizer
+from enavi_sync.errors import SyncError
 
 __all__ = [
     "GROUND_TRUTH_FILE",

@@ -31,7 +31,7 @@ import numpy.typing as npt
 import yaml
 
 from enavi_common.cli import atomic_output
-from enavi_sync.core.sync_params import SyncError
+from enavi_sync.errors import SyncError
 
 __all__ = ["Calibration", "load_calibration", "save_calibration"]
 

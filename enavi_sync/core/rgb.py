@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sync.core.sync_params import SyncError
+from enavi_sync.errors import SyncError
 
 __all__ = [
     "SUPPORTED_ENCODINGS",

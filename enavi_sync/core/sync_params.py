@@ -16,21 +16,16 @@ from typing import Any
 
 import yaml
 
-from enavi_common.cli import EnaviError
+from enavi_sync.errors import SyncError
 
 __all__ = [
     "NODE_PARAMETERS",
     "OUTPUT_KEYS",
     "NodeParams",
-    "SyncError",
     "SyncParams",
     "field_descriptions",
     "load_params_file",
 ]
-
-
-class SyncError(EnaviError):
-    """Synchronization cannot go on: bad parameters, unusable input, a broken stream."""
 
 
 WINDOW_MODES = ("between_triggers", "fixed_duration")

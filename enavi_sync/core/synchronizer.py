@@ -43,7 +43,8 @@ from enavi_sync.core.event_windows import EventWindow, EventWindower
 from enavi_sync.core.frame_matcher import FrameDecision, FrameMatcher
 from enavi_sync.core.labels import EMPTY_HOLD, EMPTY_INTERPOLATE, WindowAverager
 from enavi_sync.core.rgb import RgbWarper, image_to_rgb, uncalibrated_homography
-from enavi_sync.core.sync_params import SyncError, SyncParams
+from enavi_sync.core.sync_params import SyncParams
+from enavi_sync.errors import SyncError
 from enavi_sync.formats.episode_file import FLAG_EMPTY_WINDOW, FLAG_HOST_TIME_WINDOW
 
 __all__ = [
