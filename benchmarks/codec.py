@@ -4,9 +4,10 @@ Two streams, the same bytes for both decoders:
 
 - the real recording ``evt3/event_camera_py_test_events_1`` (Gen3.1 640x480, 517 driver packets,
   low event rate: ~6.5 bytes per event, no vectors);
-- a synthetic 1280x720 stream of ~20 M events at 10 Mev/s made by :func:`synthetic_stream`
-  and :func:`enavi_sync.codec.evt3.encode_evt3` (~3 bytes per event: EVK4-like words with vector
-  groups, ERC counters, a 30 Hz trigger and the 24-bit wrap inside).
+- a synthetic 1280x720 stream of ~20 M events at 10 Mev/s made by
+  :func:`enavi_testing.evt3_streams.synthetic_stream` and :class:`enavi_sync.codec.evt3_encoder.Evt3Encoder`
+  (~3 bytes per event: EVK4-like words with vector groups, ERC counters, a 30 Hz trigger and the
+  24-bit wrap inside).
 
 Rows: decode to arrays, whole buffer (ours ``Evt3Decoder.feed`` vs ``evt3.decode_bytes``) and
 packet by packet (vs ``evt3.Decoder.feed``); the fused decode into a 2-channel histogram (ours
@@ -40,9 +41,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from benchmarks.machine import cpu_model
 from enavi_common.cli import EnaviError, atomic_output, command
 
-__all__ = ["main", "synthetic_stream"]
+__all__ = ["main"]
 
 # The real recording ships with the repository's tests (tests/data/README.md: origin and licence);
 # an installed copy without the repository next to it needs --bag.
@@ -58,96 +60,6 @@ def _pin_one_core() -> str:
         os.sched_setaffinity(0, {cpu})
         return f"CPU {cpu}"
     return "unpinned"
-
-
-def cpu_model() -> str:
-    """The CPU's model name, as ``lscpu`` reports it."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def synthetic_stream(
-    n_events: int,
-    *,
-    width: int = 1280,
-    height: int = 720,
-    rate_ev_per_s: float = 10e6,
-    t0_us: int = (1 << 24) - 1_000_000,
-    trigger_rate_hz: float = 30.0,
-    seed: int = 0,
-) -> tuple[npt.NDArray[np.void], npt.NDArray[np.void]]:
-    """CD events and trigger edges with the structure of a moving scene, in readout order.
-
-    85 % of the events come from eight edges sweeping across the sensor at different speeds
-    (each event a run of 1..n neighbouring pixels in one row, geometric with mean 2.5, of the
-    edge's polarity with 10 % flipped), 15 % are uniform background noise; arrival times are
-    uniform over the duration (``n_events / rate``); duplicates of a pixel within one µs are
-    dropped. Triggers: rising every 1/``trigger_rate_hz`` s from ``t0_us``, falling half a period
-    later. The default start puts the 24-bit wrap one second into the stream.
-
-    Args:
-        n_events: about how many CD events to make.
-        width: sensor width.
-        height: sensor height.
-        rate_ev_per_s: event rate.
-        t0_us: sensor time of the start.
-        trigger_rate_hz: trigger frequency.
-        seed: random seed.
-
-    Returns:
-        ``(cd, triggers)`` as ``CD_DTYPE`` and ``TRIGGER_DTYPE`` arrays.
-    """
-    from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, readout_order  # noqa: PLC0415
-
-    rng = np.random.default_rng(seed)
-    duration_us = int(n_events / (rate_ev_per_s / 1e6)) + 1
-    mean_run = 2.5
-    n_runs = int(n_events * 0.85 / mean_run)
-    n_noise = n_events - int(n_runs * mean_run)
-    speeds_px_per_us = np.array([0.3, -0.5, 0.8, -0.2, 0.4, -0.9, 0.6, -0.35]) * width / 1e6
-    edge_x0 = np.arange(8) * width / 8
-    edge_y0 = np.array([0, 100, 200, 50, 300, 400, 150, 250]) * height // 720
-    edge_rows = height * 4 // 9
-    run_t = rng.integers(0, duration_us, n_runs)
-    edge = rng.integers(0, 8, n_runs)
-    run_y = np.minimum(rng.integers(edge_y0[edge], edge_y0[edge] + edge_rows), height - 1)
-    centre = (edge_x0[edge] + speeds_px_per_us[edge] * run_t) % width
-    run_x = (centre + rng.normal(0.0, 3.0, n_runs)).astype(np.int64) % width
-    run_p = (speeds_px_per_us[edge] > 0) ^ (rng.random(n_runs) < 0.1)
-    length = rng.geometric(1 / mean_run, n_runs)
-    owner = np.repeat(np.arange(n_runs), length)
-    offset = np.arange(owner.size) - np.repeat(np.cumsum(length) - length, length)
-    x = run_x[owner] + offset
-    keep = x < width
-    cd = np.empty(int(keep.sum()) + max(n_noise, 0), dtype=CD_DTYPE)
-    k = int(keep.sum())
-    cd["t"][:k] = run_t[owner][keep]
-    cd["x"][:k] = x[keep]
-    cd["y"][:k] = run_y[owner][keep]
-    cd["p"][:k] = run_p[owner][keep]
-    cd["t"][k:] = rng.integers(0, duration_us, cd.size - k)
-    cd["x"][k:] = rng.integers(0, width, cd.size - k)
-    cd["y"][k:] = rng.integers(0, height, cd.size - k)
-    cd["p"][k:] = rng.integers(0, 2, cd.size - k)
-    cd["t"] += t0_us
-    cd = readout_order(cd)
-    key = (cd["t"].astype(np.int64) << 24) | (cd["y"].astype(np.int64) << 12) | cd["x"].astype(np.int64)
-    _, first = np.unique(key, return_index=True)
-    cd = cd[np.sort(first)]
-    period_us = 1e6 / trigger_rate_hz
-    rising = np.round(np.arange(0, duration_us, period_us)).astype(np.int64)
-    edges_t = np.concatenate((rising, rising + round(period_us / 2)))
-    order = np.argsort(edges_t, kind="stable")
-    triggers = np.zeros(edges_t.size, dtype=TRIGGER_DTYPE)
-    triggers["t"] = edges_t[order] + t0_us
-    triggers["value"] = np.concatenate((np.ones(rising.size), np.zeros(rising.size)))[order]
-    triggers = triggers[triggers["t"] <= cd["t"][-1]]
-    return cd, triggers
 
 
 @dataclass
@@ -415,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
         import evt3  # noqa: PLC0415  (after pinning: its thread pool must see one CPU)
     except ImportError:
         raise EnaviError("the evt3 package is missing: pip install -e '.[dev]'") from None
-    from enavi_sync.codec.evt3 import Evt3Encoder, split_packets  # noqa: PLC0415
+    from enavi_sync.codec.evt3_encoder import Evt3Encoder  # noqa: PLC0415
+    from enavi_testing.evt3_streams import split_packets, synthetic_stream  # noqa: PLC0415
 
     bag = _find_real_bag(args.bag)
     real_packets, real_width, real_height = _real_packets(bag)

@@ -37,6 +37,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader
 
+from benchmarks.machine import cpu_model
 from enavi_common.cli import command
 from enavi_policy.model.checkpoint import save_checkpoint
 from enavi_policy.model.configuration import MODALITIES, PolicyConfig
@@ -62,18 +63,9 @@ def _load() -> str:
 
 def _machine() -> str:
     import os  # noqa: PLC0415
-    import platform  # noqa: PLC0415
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     gpu = f", {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ""
-    return f"{cpu}, {os.cpu_count()} CPUs{gpu}, torch {torch.__version__}"
+    return f"{cpu_model()}, {os.cpu_count()} CPUs{gpu}, torch {torch.__version__}"
 
 
 def measure_inference(

@@ -24,10 +24,8 @@ loop, 30.03 Hz.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
-import platform
 import shutil
 import signal
 import subprocess
@@ -38,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import rclpy
 import yaml
 from event_camera_msgs.msg import EventPacket
@@ -47,13 +46,14 @@ from rclpy.utilities import try_shutdown
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import CameraInfo, Image
 
+from benchmarks.machine import cpu_model, process_cpu_s
 from enavi_common.cli import EnaviError, command
 from enavi_msgs_py import typestore
 from enavi_recorder.bag import SegmentedBagWriter
 from enavi_recorder.cdr import parse_event_packet
 from enavi_recorder.memory import tune_malloc
-from enavi_sync.codec.evt3 import TRIGGER_DTYPE, Evt3Encoder
-from enavi_testing.recorder_streams import synthetic_cd_events
+from enavi_sync.codec.evt3 import TRIGGER_DTYPE
+from enavi_testing.evt3_streams import BlockStream, driver_packets, synthetic_cd_events
 
 __all__ = ["main"]
 
@@ -68,31 +68,23 @@ _TOPICS = {
 }
 
 
-@dataclasses.dataclass(frozen=True)
-class _Loop:
-    packets: list[np.ndarray]  # uint16 words per packet
-    time_high_positions: list[np.ndarray]  # indices of TIME_HIGH words per packet
-
-
-def _event_loop(events_per_s: float, seed: int) -> _Loop:
-    rng = np.random.default_rng(seed)
-    encoder = Evt3Encoder()
+def _event_loop(events_per_s: float, seed: int) -> BlockStream:
+    """The drivers' event stream: one loop of 1 ms packets of row runs and a 30.03 Hz trigger, repeated."""
     period_us = _LOOP_US / _RISING_PER_LOOP
     index = np.arange(2 * _RISING_PER_LOOP)
     edges = np.empty(index.size, TRIGGER_DTYPE)
     edges["t"] = np.round(index * period_us / 2).astype(np.int64)
     edges["value"] = (index % 2 == 0).astype(np.uint8)
     edges["id"] = 0
-    packets, positions = [], []
-    for t0_us in range(0, _LOOP_US, 1000):
-        cd = synthetic_cd_events(
-            rng, t0_us=t0_us, t1_us=t0_us + 1000, count=int(events_per_s / 1000), width=1280, height=720
-        )
-        in_packet = edges[(edges["t"] >= t0_us) & (edges["t"] < t0_us + 1000)]
-        words = np.frombuffer(encoder.encode(cd, in_packet), dtype="<u2").copy()
-        packets.append(words)
-        positions.append(np.flatnonzero((words >> 12) == 0x8))
-    return _Loop(packets, positions)
+
+    def events(rng: np.random.Generator, t0_us: int, t1_us: int) -> npt.NDArray[np.void]:
+        count = int(events_per_s / 1000)
+        return synthetic_cd_events(rng, t0_us=t0_us, t1_us=t1_us, count=count, width=1280, height=720)
+
+    packets = driver_packets(
+        events, edges, start_us=0, count=_LOOP_US // 1000, rng=np.random.default_rng(seed)
+    )
+    return BlockStream(list(packets), block_us=_LOOP_US, period_us=1000)
 
 
 class _Drivers:
@@ -132,14 +124,10 @@ class _Drivers:
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         if role == "events":
             k = self.counts["events"]
-            packets = self.loop.packets
-            words = packets[k % len(packets)].copy()
-            positions = self.loop.time_high_positions[k % len(packets)]
-            shift = (k // len(packets)) * (_LOOP_US >> 12)
-            words[positions] = 0x8000 | ((words[positions] & 0xFFF) + shift) & 0xFFF
+            cycle, index = divmod(k, len(self.loop.packets))
             self.packet.header.stamp.sec, self.packet.header.stamp.nanosec = sec, nanosec
             self.packet.seq = k
-            self.packet.events = words.tobytes()
+            self.packet.events = self.loop.packet(cycle, index)
             self.publishers["events"].publish(self.packet)
         elif role == "image":
             self.image.header.stamp.sec, self.image.header.stamp.nanosec = sec, nanosec
@@ -175,7 +163,7 @@ class _Drivers:
             "wall_s": wall_s,
             "cpu_s": time.process_time() - start_cpu,
             "max_late_s": late_s,
-            "event_bytes_per_s": sum(p.size * 2 for p in self.loop.packets) / (_LOOP_US * 1e-6),
+            "event_bytes_per_s": sum(words.size * 2 for _, _, words in self.loop.packets) / (_LOOP_US * 1e-6),
         }
 
 
@@ -198,23 +186,11 @@ def _publish(arguments: argparse.Namespace) -> int:
     return 0
 
 
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _peak_rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024
     return float("nan")
-
-
-def _cpu_model() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown"
 
 
 def _check_bag(folder: Path) -> tuple[dict[str, int], int, float]:
@@ -271,12 +247,12 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
         if drivers.stdout.readline().strip() != "publishing":
             msg = f"the drivers process failed before publishing (recorder log: {out / 'recorder.log'})"
             raise EnaviError(msg)
-        cpu_before = _cpu_s(recorder.pid)
+        cpu_before = process_cpu_s(recorder.pid)
         load_before = os.getloadavg()[0]
         window_start = time.monotonic()
         stdout, _ = drivers.communicate(timeout=arguments.duration_s + 300)
         window_s = time.monotonic() - window_start
-        recorder_cpu_s = _cpu_s(recorder.pid) - cpu_before
+        recorder_cpu_s = process_cpu_s(recorder.pid) - cpu_before
         load_after = os.getloadavg()[0]
         if drivers.returncode != 0:
             msg = "the drivers process failed"
@@ -296,7 +272,7 @@ def _run(arguments: argparse.Namespace) -> dict[str, Any]:
     sidecar = yaml.safe_load((folder / "enavi_episode.yaml").read_text())
     published = drivers_result["published"]
     result = {
-        "machine": f"{_cpu_model()}, {os.cpu_count()} cores",
+        "machine": f"{cpu_model()}, {os.cpu_count()} cores",
         "load_average_1min": [round(load_before, 2), round(load_after, 2)],
         "duration_s": round(drivers_result["wall_s"], 2),
         "storage": arguments.storage,
@@ -397,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     if arguments.publish:
         return _publish(arguments)
     if arguments.writer_only:
-        print(json.dumps({"machine": f"{_cpu_model()}, {os.cpu_count()} cores", **_writer_only()}, indent=2))
+        print(json.dumps({"machine": f"{cpu_model()}, {os.cpu_count()} cores", **_writer_only()}, indent=2))
         return 0
     result = _run(arguments)
     if arguments.json:

@@ -41,7 +41,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmarks.codec import cpu_model
+from benchmarks.machine import cpu_model, load_average
 from enavi_common.cli import atomic_output
 from enavi_sim.cli import parse_size
 from enavi_sim.config import EpisodeSpec, SimError, WorldConfig, preset
@@ -90,11 +90,6 @@ class TimedRun:
     def cpu_per_sim_s(self) -> float:
         """Process CPU seconds per simulated second."""
         return self.cpu_s / max(self.sim_s, 1e-9)
-
-
-def _load() -> str:
-    one, five, _ = os.getloadavg()
-    return f"{one:.1f}/{five:.1f}"
 
 
 def _sizes(config: WorldConfig) -> tuple[str, str]:
@@ -219,7 +214,8 @@ def _report(
 ) -> str:
     report = [
         f"Machine: {cpu_model()}, {os.cpu_count()} CPUs, Python {platform.python_version()}; "
-        f"{args.threads} compute thread(s); load average (1/5 min) {load_before} before, {_load()} after.",
+        f"{args.threads} compute thread(s); load average (1/5 min) {load_before} before, "
+        f"{load_average()} after.",
         "",
     ]
     if preset_lines:
@@ -307,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=0,
     )
     set_threads(args.threads)
-    load_before = _load()
+    load_before = load_average()
     temporary = None
     if args.work is None:
         temporary = tempfile.TemporaryDirectory(prefix="enavi-bench-sim-")

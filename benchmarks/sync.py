@@ -13,7 +13,7 @@ Three measurements, each printed as a Markdown table with the machine and its lo
   process (best of ``--repeat``) and the whole set with ``--jobs 2``; the speed is episode time
   over wall time.
 - **offline, full resolution**: a synthetic episode of 1280x720 events at ``--rate-mev`` Mev/s
-  (EVK4-like words from :func:`benchmarks.codec.synthetic_stream`) with 1280x1024
+  (EVK4-like words from :func:`enavi_testing.evt3_streams.synthetic_stream`) with 1280x1024
   ``bayer_rggb8`` RGB at the trigger rate, odometry and commands, converted to 320x180.
 - **online, full resolution**: this process plays the same streams in real time (1 ms event
   packets, 30.5 Hz frames stamped 22 ms after their edge, 50 Hz odometry, 20 Hz commands; the
@@ -52,11 +52,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from benchmarks.codec import cpu_model, synthetic_stream
+from benchmarks.machine import cpu_model, load_average, process_cpu_s
 from enavi_common.cli import EnaviError, atomic_output, command
-from enavi_sync.codec.evt3 import CD_DTYPE, Evt3Encoder, split_packets
+from enavi_sync.codec.evt3 import CD_DTYPE
+from enavi_testing.evt3_streams import BlockStream
 
-__all__ = ["BlockStream", "main"]
+__all__ = ["main"]
 
 BLOCK_PERIODS = 16
 TRIGGER_PERIOD_US = 32_768  # 8 x 4096 µs: the block shifts by whole TIME_HIGH steps
@@ -65,61 +66,6 @@ T0_US = 4096 * 1024  # where the block starts on the sensor clock (a multiple of
 FRAME_LATENCY_US = 22_000
 TAIL_US = 100_000
 DEFAULT_DDS_PROFILE = Path(__file__).resolve().parent.parent / "params" / "fastdds_large_data.xml"
-
-
-class BlockStream:
-    """An endless EVT 3.0 stream made of one encoded block (module docstring).
-
-    Args:
-        width: sensor width.
-        height: sensor height.
-        rate_ev_per_s: event rate.
-        seed: seed of the block's events.
-    """
-
-    def __init__(
-        self, width: int = 1280, height: int = 720, rate_ev_per_s: float = 10e6, seed: int = 0
-    ) -> None:
-        cd, triggers = synthetic_stream(
-            round(rate_ev_per_s * BLOCK_US / 1e6),
-            width=width,
-            height=height,
-            rate_ev_per_s=rate_ev_per_s,
-            t0_us=T0_US,
-            trigger_rate_hz=1e6 / TRIGGER_PERIOD_US,
-            seed=seed,
-        )
-        cd = cd[cd["t"] < T0_US + BLOCK_US]
-        triggers = triggers[triggers["t"] < T0_US + BLOCK_US]
-        self.events_per_block = int(cd.size)
-        self.rising_us = triggers["t"][triggers["value"] == 1].astype(np.int64)
-        stream = Evt3Encoder(erc_counters=True).encode(cd, triggers)
-        # The encoder opens its stream with TIME_HIGH 0; a repeated block must start at its own time.
-        words = np.frombuffer(stream, "<u2")
-        first = int(np.flatnonzero(words == (0x8000 | (T0_US >> 12)))[0])
-        stream = words[first:].tobytes()
-        self.packets = [
-            (p.t_start_us, p.t_end_us, np.frombuffer(p.data, "<u2")) for p in split_packets(stream, 1000)
-        ]
-        self.bytes_per_event = len(stream) / max(cd.size, 1)
-
-    def packet(self, cycle: int, index: int) -> bytes:
-        """Packet ``index`` of repetition ``cycle`` (its TIME_HIGH words advanced ``cycle`` blocks)."""
-        shift = (cycle * (BLOCK_US // 4096)) & 0xFFF
-        patched = self.packets[index][2].copy()
-        high = (patched >> 12) == 0x8
-        patched[high] = (patched[high] & 0xF000) | ((patched[high] + shift) & 0x0FFF)
-        return patched.tobytes()
-
-    def cycle(self, index: int) -> Iterator[tuple[int, bytes]]:
-        """The packets of repetition ``index``: (nominal start µs, bytes), time shifted by index blocks."""
-        for number, (start, _, _) in enumerate(self.packets):
-            yield start + index * BLOCK_US, self.packet(index, number)
-
-
-def _load() -> str:
-    one, five, _ = os.getloadavg()
-    return f"{one:.1f}/{five:.1f}"
 
 
 def _machine() -> str:
@@ -278,11 +224,6 @@ class OnlineResult:
     diagnostics: dict[str, str]
 
 
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
     seconds: float,
     rate_mev: float,
@@ -358,10 +299,10 @@ def _online(  # noqa: PLR0915 - one benchmark scenario, start to finish
                 raise EnaviError(msg)
             time.sleep(0.05)
         print(f"enavi-bench sync: playing {seconds:g} s in real time ...", file=sys.stderr)
-        cpu0, t0 = _cpu_seconds(node_process.pid), time.monotonic()
+        cpu0, t0 = process_cpu_s(node_process.pid), time.monotonic()
         result = _play(stream, seconds, (events_pub, image_pub, odom_pub, cmd_pub), stall)
         time.sleep(2.0)  # the last observations and a diagnostics message
-        node_cpu = (_cpu_seconds(node_process.pid) - cpu0) / (time.monotonic() - t0) * 100
+        node_cpu = (process_cpu_s(node_process.pid) - cpu0) / (time.monotonic() - t0) * 100
     finally:
         node_process.terminate()
         try:
@@ -526,7 +467,7 @@ def _report(
     load0: str,
 ) -> str:
     lines = [
-        f"Machine: {_machine()}; load average (1/5 min) {load0} at the start, {_load()} at the end.",
+        f"Machine: {_machine()}; load average (1/5 min) {load0} at the start, {load_average()} at the end.",
         "",
     ]
     if offline:
@@ -621,7 +562,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.stall_s < 0 or not 0 <= args.stall_at_s < args.online_seconds:
         msg = "--stall-s must be >= 0 and --stall-at-s within the online run"
         raise EnaviError(msg)
-    load0 = _load()
+    load0 = load_average()
     temporary = None
     if args.work is None:
         temporary = tempfile.TemporaryDirectory(prefix="enavi-bench-sync-")
@@ -635,7 +576,12 @@ def main(argv: list[str] | None = None) -> int:
             )
         stream = None
         if "full" not in args.skip or "online" not in args.skip:
-            stream = BlockStream(rate_ev_per_s=args.rate_mev * 1e6)
+            stream = BlockStream.moving_scene(
+                rate_ev_per_s=args.rate_mev * 1e6,
+                t0_us=T0_US,
+                block_us=BLOCK_US,
+                trigger_period_us=TRIGGER_PERIOD_US,
+            )
         if "full" not in args.skip:
             assert stream is not None
             bag = _full_resolution_bag(args.work, args.full_seconds, args.rate_mev, stream)

@@ -14,10 +14,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sync.codec.evt3 import TRIGGER_DTYPE, Evt3Decoder, encode_evt3
+from enavi_sync.codec.evt3 import TRIGGER_DTYPE, Evt3Decoder
+from enavi_sync.codec.evt3_encoder import encode_evt3
 
 if TYPE_CHECKING:
-    from enavi_recorder.cdr import EventPacketView
+    from enavi_sync.codec.event_packet import EventPacketView
 
 __all__ = ["TriggerEdge", "TriggerScanner", "trigger_edges_us"]
 

@@ -4,7 +4,7 @@ Three stages, as on the robot:
 
 1. The sensor: events (sensor clock, µs) in readout order (by time, then row, polarity, column:
    the order in which neighbouring pixels of a row become EVT3 vector words) and the trigger
-   edges are encoded by :class:`enavi_sync.codec.evt3.Evt3Encoder` (the streaming form of
+   edges are encoded by :class:`enavi_sync.codec.evt3_encoder.Evt3Encoder` (the streaming form of
    ``encode_evt3``: periodic TIME_HIGH, vectors, EXT_TRIGGER, ERC counters, 24-bit wrap) as one
    continuous word stream.
 2. USB: the word stream is cut into SDK buffers, each closed when it holds ``sdk_buffer_bytes`` or
@@ -31,7 +31,8 @@ import numpy.typing as npt
 
 from enavi_sim.clocks import EpisodeClocks
 from enavi_sim.event_camera import EventBatch
-from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Encoder
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE
+from enavi_sync.codec.evt3_encoder import Evt3Encoder
 
 __all__ = ["EventStream", "PacketOutput", "readout_sorted", "word_times_us"]
 

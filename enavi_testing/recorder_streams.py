@@ -26,9 +26,9 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Joy
 
 from enavi_recorder.triggers import trigger_edges_us
-from enavi_sync.codec.evt3 import CD_DTYPE, Evt3Encoder
+from enavi_testing.evt3_streams import driver_packets, synthetic_cd_events
 
-__all__ = ["EventPacketData", "StreamSpec", "event_packets", "synthetic_cd_events", "synthetic_messages"]
+__all__ = ["EventPacketData", "StreamSpec", "event_packets", "synthetic_messages"]
 
 _NS_PER_US = 1000
 
@@ -86,70 +86,39 @@ class EventPacketData:
     events: bytes
 
 
-def synthetic_cd_events(
-    rng: np.random.Generator, *, t0_us: int, t1_us: int, count: int, width: int, height: int
-) -> npt.NDArray[np.void]:
-    """About ``count`` CD events in ``[t0_us, t1_us)``, in short row runs, in readout order.
-
-    Args:
-        rng: random source.
-        t0_us: first possible time, µs.
-        t1_us: end (exclusive), µs.
-        count: wanted number of events (the result may be a few fewer).
-        width: sensor width (runs stay inside).
-        height: sensor height.
-
-    Returns:
-        ``CD_DTYPE`` events sorted by time, then row, polarity and x.
-    """
-    if count <= 0 or t1_us <= t0_us:
-        return np.empty(0, CD_DTYPE)
-    runs = rng.integers(1, 7, max(1, count // 3))
-    runs = runs[: int(np.searchsorted(np.cumsum(runs), count)) + 1]
-    total = int(runs.sum())
-    starts_t = np.sort(rng.integers(t0_us, t1_us, runs.size))
-    rows = rng.integers(0, height, runs.size)
-    first_x = rng.integers(0, max(1, width - 7), runs.size)
-    polarity = rng.integers(0, 2, runs.size)
-    cd = np.empty(total, CD_DTYPE)
-    cd["t"] = np.repeat(starts_t, runs)
-    cd["y"] = np.repeat(rows, runs)
-    cd["p"] = np.repeat(polarity, runs)
-    offsets = np.arange(total) - np.repeat(np.cumsum(runs) - runs, runs)
-    cd["x"] = np.repeat(first_x, runs) + offsets
-    order = np.lexsort((cd["x"], cd["p"], cd["y"], cd["t"]))
-    return cd[order]
-
-
 def event_packets(spec: StreamSpec) -> list[EventPacketData]:
-    """The stream's EventPackets: ~``packet_period_us`` each, cut at arbitrary words."""
+    """The stream's EventPackets: ~``packet_period_us`` each, boundaries moved by 0..7 words."""
     rng = np.random.default_rng(spec.seed)
-    encoder = Evt3Encoder()
     duration_us = int(spec.duration_s * 1e6)
     per_packet = spec.events_per_s * spec.packet_period_us / 1e6
-    chunks: list[bytes] = []
-    for t0_us in range(0, duration_us, spec.packet_period_us):
-        t1_us = min(t0_us + spec.packet_period_us, duration_us)
-        cd = synthetic_cd_events(
+
+    def events(rng: np.random.Generator, t0_us: int, t1_us: int) -> npt.NDArray[np.void]:
+        return synthetic_cd_events(
             rng,
             t0_us=t0_us,
-            t1_us=t1_us,
+            t1_us=min(t1_us, duration_us),
             count=int(rng.poisson(per_packet)),
             width=spec.event_width,
             height=spec.event_height,
         )
-        chunks.append(encoder.encode(cd, trigger_edges_us(t0_us, t1_us, spec.trigger_rate_hz)))
-    # Move a random number of words across each boundary: real packets start anywhere.
-    packets: list[EventPacketData] = []
-    carry = b""
-    for seq, chunk in enumerate(chunks):
-        data = carry + chunk
-        cut_words = int(rng.integers(0, 8))
-        cut = max(0, len(data) - 2 * cut_words) if seq + 1 < len(chunks) else len(data)
-        data, carry = data[:cut], data[cut:]
-        stamp_ns = spec.t0_host_ns + seq * spec.packet_period_us * _NS_PER_US
-        packets.append(EventPacketData(seq=seq, stamp_ns=stamp_ns, events=data))
-    return packets
+
+    packets = driver_packets(
+        events,
+        trigger_edges_us(0, duration_us, spec.trigger_rate_hz),
+        start_us=0,
+        count=-(-duration_us // spec.packet_period_us),
+        rng=rng,
+        period_us=spec.packet_period_us,
+        boundary_jitter_words=7,
+    )
+    return [
+        EventPacketData(
+            seq=packet.index,
+            stamp_ns=spec.t0_host_ns + packet.t_start_us * _NS_PER_US,
+            events=packet.data,
+        )
+        for packet in packets
+    ]
 
 
 def _stamp(message: Any, t_ns: int, frame_id: str) -> None:

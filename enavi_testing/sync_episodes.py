@@ -28,7 +28,8 @@ import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from enavi_msgs_py import typestore
-from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Encoder
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE
+from enavi_testing.evt3_streams import driver_packets
 
 __all__ = ["EpisodeSpec", "EpisodeTruth", "odometry_twist", "packet_stream", "write_episode"]
 
@@ -166,28 +167,36 @@ def packet_stream(
 ) -> Iterator[tuple[int, int, bytes, npt.NDArray[np.void]]]:
     """Yield (packet index, nominal start µs, EVT3 bytes, CD events) per ``packet_us`` of the stream.
 
-    The nominal start is the packet's place on the sensor clock before any ``time_jump``: what its
-    host stamp follows.
+    Events are uniformly random in each packet's period. The nominal start is the packet's place
+    on the sensor clock before any ``time_jump``: what its host stamp follows. At the jump the
+    camera restarts: a new stream, as from a new encoder, ``time_jump_us`` earlier.
     """
-    encoder = Evt3Encoder()
-    triggers = _triggers(spec)
     width, height = spec.event_size
     packets = int(spec.duration_s * 1e6 // spec.packet_us)
     per_packet = spec.event_rate_hz * spec.packet_us / 1e6
-    for index in range(packets):
-        nominal = start = spec.t0_us + index * spec.packet_us
-        if 0 <= spec.time_jump_packet <= index:
-            start -= spec.time_jump_us
-            if index == spec.time_jump_packet:
-                encoder = Evt3Encoder()  # a restarted camera: a new stream, as from a new encoder
+
+    def uniform_events(rng: np.random.Generator, t0_us: int, t1_us: int) -> npt.NDArray[np.void]:
         count = int(rng.poisson(per_packet))
         cd = np.zeros(count, CD_DTYPE)
-        cd["t"] = np.sort(rng.integers(start, start + spec.packet_us, count))
+        cd["t"] = np.sort(rng.integers(t0_us, t1_us, count))
         cd["x"] = rng.integers(0, width, count)
         cd["y"] = rng.integers(0, height, count)
         cd["p"] = rng.integers(0, 2, count)
-        inside = triggers[(triggers["t"] >= start) & (triggers["t"] < start + spec.packet_us)]
-        yield index, nominal, encoder.encode(cd, inside), cd
+        return cd
+
+    jump = spec.time_jump_packet if 0 <= spec.time_jump_packet < packets else packets
+    segments = [(0, jump, 0), (jump, packets, spec.time_jump_us)]
+    for first, end, back_us in segments:
+        for packet in driver_packets(
+            uniform_events,
+            _triggers(spec),
+            start_us=spec.t0_us + first * spec.packet_us - back_us,
+            count=end - first,
+            rng=rng,
+            period_us=spec.packet_us,
+            first_index=first,
+        ):
+            yield packet.index, spec.t0_us + packet.index * spec.packet_us, packet.data, packet.cd
 
 
 def _frame_image(spec: EpisodeSpec, index: int) -> npt.NDArray[np.uint8]:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, encode_evt3
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE
+from enavi_sync.codec.evt3_encoder import encode_evt3
 from enavi_sync.core.event_windows import EventWindower
 
 WIDTH, HEIGHT = 64, 48

@@ -9,16 +9,9 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from enavi_msgs_py import typestore
-from enavi_sync.codec.evt3 import (
-    CD_DTYPE,
-    TRIGGER_DTYPE,
-    Evt3Decoder,
-    Evt3Error,
-    Evt3Packetizer,
-    encode_evt3,
-    readout_order,
-    split_packets,
-)
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder, Evt3Error
+from enavi_sync.codec.evt3_encoder import encode_evt3, readout_order
+from enavi_testing.evt3_streams import Evt3Packetizer, split_packets
 
 
 def _real_packets(bag: Path) -> list[bytes]:

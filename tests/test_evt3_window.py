@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder, PixelMap, encode_evt3
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder, PixelMap
+from enavi_sync.codec.evt3_encoder import encode_evt3
 
 WIDTH, HEIGHT = 64, 48
 FULL = PixelMap.binned(WIDTH, HEIGHT, WIDTH, HEIGHT)
