@@ -6,8 +6,9 @@ an allocation per message. These functions read XCDR1 (the encoding ROS 2 uses o
 directly: a 4-byte encapsulation header (``00 01`` little-endian, ``00 00`` big-endian), then
 the fields, each aligned to its own size relative to the end of that header.
 
-They never copy the event bytes: :func:`parse_event_packet` returns a ``memoryview`` into the
-message. Malformed input raises :class:`CdrError` with what was wrong.
+They never copy the event bytes: :func:`parse_event_packet` (enavi_sync's EventPacket reader)
+returns a ``memoryview`` into the message. Malformed input raises :class:`CdrError` with what was
+wrong.
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ import struct
 from typing import NoReturn
 
 from enavi_recorder.errors import RecorderError
+from enavi_sync.codec.event_packet import EventPacketView
+from enavi_sync.codec.event_packet import parse_event_packet as read_event_packet
+from enavi_sync.errors import SyncError
 
 __all__ = ["CdrError", "EventPacketView", "ImageInfo", "parse_event_packet", "parse_image_info"]
 
@@ -27,33 +31,6 @@ _HEADER_BYTES = 4
 
 class CdrError(RecorderError):
     """A serialized message that does not decode as its type."""
-
-
-@dataclasses.dataclass(frozen=True)
-class EventPacketView:
-    """The fields of one ``event_camera_msgs/msg/EventPacket`` the recorder uses.
-
-    Attributes:
-        stamp_ns: ``header.stamp`` in ns (host time of the packet's first buffer).
-        frame_id: ``header.frame_id``.
-        width: sensor width in pixels.
-        height: sensor height in pixels.
-        seq: the driver's message counter (+1 per packet).
-        time_base: 0 for EVT3.
-        encoding: e.g. ``evt3``.
-        is_bigendian: byte order of the event words.
-        events: the packet's event bytes, a view into the message (no copy).
-    """
-
-    stamp_ns: int
-    frame_id: str
-    width: int
-    height: int
-    seq: int
-    time_base: int
-    encoding: str
-    is_bigendian: bool
-    events: memoryview
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,6 +112,9 @@ class _Cursor:
 def parse_event_packet(data: bytes | memoryview) -> EventPacketView:
     """Read an ``event_camera_msgs/msg/EventPacket`` from its CDR bytes, without copying events.
 
+    The reader is enavi_sync's (:func:`enavi_sync.codec.event_packet.parse_event_packet`, one for
+    the whole project); here its refusal becomes the recorder's :class:`CdrError`.
+
     Args:
         data: the serialized message as a raw subscription delivers it.
 
@@ -142,29 +122,13 @@ def parse_event_packet(data: bytes | memoryview) -> EventPacketView:
         The packet's fields; ``events`` is a view into ``data``.
 
     Raises:
-        CdrError: the bytes are not an EventPacket (truncated, bad header, bad strings).
+        CdrError: the bytes are not an EventPacket (truncated, bad header).
     """
-    cursor = _Cursor(data, "EventPacket")
-    stamp_ns = cursor.stamp_ns()
-    frame_id = cursor.string()
-    height = cursor.scalar("I")
-    width = cursor.scalar("I")
-    seq = cursor.scalar("Q")
-    time_base = cursor.scalar("Q")
-    encoding = cursor.string()
-    is_bigendian = cursor.scalar("B")
-    events = cursor.byte_sequence()
-    return EventPacketView(
-        stamp_ns=stamp_ns,
-        frame_id=frame_id,
-        width=width,
-        height=height,
-        seq=seq,
-        time_base=time_base,
-        encoding=encoding,
-        is_bigendian=bool(is_bigendian),
-        events=events,
-    )
+    try:
+        return read_event_packet(data)
+    except SyncError as error:
+        msg = f"EventPacket: {error}"
+        raise CdrError(msg) from None
 
 
 def parse_image_info(data: bytes | memoryview) -> ImageInfo:
