@@ -48,10 +48,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from enavi_apps.replay import (
-    ReplayError,
+from enavi_apps.pipeline import (
+    PipelineError,
     add_pipeline_arguments,
     check_pipeline_arguments,
+    json_ready,
     percentiles_ms,
     policy_parameters,
     private_ros,
@@ -151,9 +152,7 @@ class ClosedLoopResult:
 
     def to_json(self) -> dict[str, Any]:
         """The result as a JSON-ready mapping (NaN as null)."""
-        from enavi_apps.replay import _json_ready  # noqa: PLC0415 - one NaN rule for both commands
-
-        return dict(_json_ready(dataclasses.asdict(self)))
+        return dict(json_ready(dataclasses.asdict(self)))
 
     def summary(self) -> str:
         """A few lines for the terminal."""
@@ -226,15 +225,15 @@ def run_closed_loop(
     """
     if (model is None) == (baseline is None):
         msg = "give a model or baseline gains (one of them)"
-        raise ReplayError(msg)
+        raise PipelineError(msg)
     driver_path = Path(model if model is not None else baseline)  # type: ignore[arg-type]
     for path, what in ((params, "--params"), (policy_params, "--policy-params")):
         if path is not None and not Path(path).is_file():
             msg = f"{what} {path}: no such file"
-            raise ReplayError(msg)
+            raise PipelineError(msg)
     if not driver_path.exists():
         msg = f"{'model' if model is not None else 'baseline gains'} {driver_path}: no such file or folder"
-        raise ReplayError(msg)
+        raise PipelineError(msg)
     extra: dict[str, Any] = {} if policy_params is not None else dict(CLOSED_LOOP_POLICY_DEFAULTS)
     if baseline is not None:
         extra.update(backend="baseline", baseline_detector=detector, yolo_weights=str(yolo_weights))
@@ -348,7 +347,7 @@ class _Nodes:
                 step_gate=self.gate,
             )
         except SimError as error:
-            raise ReplayError(str(error)) from error
+            raise PipelineError(str(error)) from error
         self.gate.sim = self.sim
         self.all.append(self.sim)
         listener = rclpy.create_node("enavi_closed_loop", context=context, start_parameter_services=False)
@@ -382,7 +381,7 @@ def expert_metrics(setup: EpisodeSetup, *, sim_overrides: dict[str, Any] | None 
         config = SimNodeConfig(**{**dataclasses.asdict(setup), **(sim_overrides or {})})
         world = World(config.world(), config.episode(), external_driver=False, sensors=False)
     except SimError as error:
-        raise ReplayError(str(error)) from error
+        raise PipelineError(str(error)) from error
     while not world.done:
         world.step_period()
     return {**world.metrics.summary(), "loss_after_s": LOSS_AFTER_S, "finished": True}
@@ -444,7 +443,7 @@ class _PipelineGate:
         )
         if not connected:
             msg = "the closed loop's nodes did not discover each other within 10 s"
-            raise ReplayError(msg)
+            raise PipelineError(msg)
         start_ns = int(sim.world.clocks.host_ns(sim.world.time_s))
         publisher = clock_node.create_publisher(Clock, "/clock", 1)
         message = Clock()
@@ -456,7 +455,7 @@ class _PipelineGate:
 
         if not spin_until(executor, started, 10.0):
             msg = "the closed loop's nodes did not take the simulation clock within 10 s"
-            raise ReplayError(msg)
+            raise PipelineError(msg)
         clock_node.destroy_publisher(publisher)
         self.armed = True
 
@@ -576,10 +575,10 @@ def main(argv: list[str] | None = None) -> int:
     check_pipeline_arguments(args)
     if not 0.2 <= args.duration_s <= 3600:
         msg = f"--duration-s {args.duration_s}: must be in 0.2..3600"
-        raise ReplayError(msg)
+        raise PipelineError(msg)
     if not 0.0 <= args.start_fraction <= 1.0:
         msg = f"--start-fraction {args.start_fraction}: must be in 0..1"
-        raise ReplayError(msg)
+        raise PipelineError(msg)
     from enavi_sim.cli import parse_size  # noqa: PLC0415 - the simulator's own size syntax (SimError)
 
     event_size = parse_size(args.event_size, "--event-size")

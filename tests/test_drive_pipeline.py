@@ -42,7 +42,8 @@ def test_an_episode_drives_through_sync_and_policy_nodes_stops_when_blind_and_yi
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Bool
 
-    from enavi_apps.replay import BagPlayer, spin_until, sync_arguments
+    from enavi_apps.pipeline import spin_until, sync_arguments
+    from enavi_apps.replay import BagPlayer
     from enavi_common.driving_node import COMMAND_QOS
     from enavi_policy.runtime.policy_node import PolicyNode
     from enavi_sync.core.episode_source import open_source, raw_messages
