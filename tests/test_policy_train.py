@@ -19,7 +19,8 @@ from enavi_policy.model.checkpoint import load_model, load_policy
 from enavi_policy.model.configuration import PolicyConfig, TrainConfig
 from enavi_policy.training.data import split_episodes
 from enavi_policy.training.evaluate import constant_mean_method, evaluate, policy_method
-from enavi_policy.training.train import TrainingDivergedError, main, run_sweep, train_policy
+from enavi_policy.training.sweep import run_sweep
+from enavi_policy.training.train import TrainingDivergedError, main, train_policy
 from enavi_testing.policy_episodes import write_blob_dataset
 
 H, W = 32, 48

@@ -46,11 +46,10 @@ import csv
 import dataclasses
 import json
 import math
-import os
 import shutil
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -77,6 +76,9 @@ from enavi_policy.training.data import (
     compute_rgb_features,
     split_episodes,
 )
+from enavi_policy.training.distributed import TrainingProcess as _Process
+from enavi_policy.training.distributed import all_sum as _all_sum
+from enavi_policy.training.distributed import start_processes as _start_processes
 from enavi_sync.formats.dataset import SPLITS
 
 __all__ = [
@@ -84,7 +86,6 @@ __all__ = [
     "TrainResult",
     "TrainingDivergedError",
     "main",
-    "run_sweep",
     "train_policy",
 ]
 
@@ -136,44 +137,6 @@ class TrainResult:
     rgb_features_cached: bool
     mean_samples_per_s: float
     wall_time_s: float
-
-
-@dataclasses.dataclass(frozen=True)
-class _Process:
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-
-def _start_processes(device_spec: str) -> tuple[_Process, torch.device]:
-    world_size = int(os.environ.get("WORLD_SIZE", "1"))
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    cuda = device_spec.startswith("cuda") or (device_spec == "auto" and torch.cuda.is_available())
-    if device_spec.startswith("cuda") and not torch.cuda.is_available():
-        msg = f"device={device_spec!r}: CUDA is not available on this machine"
-        raise PolicyError(msg)
-    if world_size > 1:
-        if not dist.is_initialized():
-            dist.init_process_group(backend="nccl" if cuda else "gloo")
-        process = _Process(dist.get_rank(), dist.get_world_size(), local_rank)
-        device = torch.device(f"cuda:{local_rank}") if cuda else torch.device("cpu")
-    else:
-        process = _Process()
-        device = torch.device(device_spec if device_spec.startswith("cuda") else "cuda" if cuda else "cpu")
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    return process, device
-
-
-def _all_sum(values: torch.Tensor, process: _Process) -> torch.Tensor:
-    if process.world_size > 1:
-        values = values.clone()
-        dist.all_reduce(values, op=dist.ReduceOp.SUM)
-    return values
 
 
 def _to_device(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
@@ -718,86 +681,6 @@ def _use_feature_cache(model_config: PolicyConfig, config: TrainConfig) -> bool:
     return possible and config.cache_rgb_features != "off"
 
 
-# --- the sweep -----------------------------------------------------------------------------------
-
-
-def run_sweep(
-    data_dir: Path | str,
-    out_dir: Path | str,
-    *,
-    splits: Sequence[str],
-    modalities: Sequence[str],
-    model_config: PolicyConfig,
-    train_config: TrainConfig,
-    progress: bool = False,
-    log: TextIO | None = None,
-) -> list[TrainResult]:
-    """Train every (split, modality) variant and write Table 2 (``table2.csv``, ``table2.md``).
-
-    Finished variants (``summary.json`` present) are read back, not retrained; a variant with a
-    ``last/`` state is resumed.
-    """
-    out_dir = Path(out_dir)
-    results = []
-    for split in splits:
-        for modality in modalities:
-            run = out_dir / split / modality
-            summary = run / SUMMARY_FILE
-            if summary.is_file():
-                results.append(TrainResult(**json.loads(summary.read_text(encoding="utf-8"))))
-                continue
-            resume = (run / "last" / CONFIG_FILE).is_file()
-            results.append(
-                train_policy(
-                    data_dir,
-                    run,
-                    model_config.replace(modality=modality),
-                    train_config.replace(split=split),
-                    resume=resume,
-                    overwrite=not resume,
-                    progress=progress,
-                    explicit_train_fields=set(),
-                    log=log,
-                )
-            )
-    write_table2(out_dir, results)
-    return results
-
-
-def write_table2(out_dir: Path, results: Sequence[TrainResult]) -> None:
-    """Write the paper's Table 2 layout from finished runs, as CSV and Markdown."""
-    with (
-        atomic_output(out_dir / "table2.csv", overwrite=True) as temporary,
-        temporary.open("w", newline="", encoding="utf-8") as stream,
-    ):
-        writer = csv.writer(stream)
-        writer.writerow(["split", "modality", "epochs_run", "best_epoch", "best_val_mae_total", "stopped"])
-        for r in results:
-            writer.writerow(
-                [r.split, r.modality, r.epochs_run, r.best_epoch, f"{r.best_val_mae_total:.4f}", r.stopped]
-            )
-    lines = [
-        "| Variation | Modal | Train* | Best | MAE |",
-        "|---|---|---|---|---|",
-    ]
-    for split in dict.fromkeys(r.split for r in results):
-        rows = [r for r in results if r.split == split]
-        best = min(r.best_val_mae_total for r in rows)
-        for r in rows:
-            mae = f"{r.best_val_mae_total:.4f}"
-            lines.append(
-                f"| {split} | {r.modality} | {r.epochs_run} | {r.best_epoch} | "
-                f"{f'**{mae}**' if r.best_val_mae_total == best else mae} |"
-            )
-    lines += [
-        "",
-        "Train*: epochs run (early stopping with patience 8, at most 50); Best: the epoch of the lowest "
-        "validation MAE; MAE: mean of linear (m/s) and angular (rad/s) validation MAE at that epoch.",
-    ]
-    with atomic_output(out_dir / "table2.md", overwrite=True) as temporary:
-        temporary.write_text("\n".join(lines) + "\n", encoding="utf-8")
-
-
 # --- the command line ---------------------------------------------------------------------------
 
 
@@ -936,6 +819,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _sweep_main(argv: list[str]) -> int:
+    from enavi_policy.training.sweep import run_sweep  # noqa: PLC0415 - the sweep builds on this module
+
     parser = argparse.ArgumentParser(
         prog="enavi-train sweep",
         description="Train the paper's 12 variants (4 splits x 3 modalities) and write its Table 2.",
