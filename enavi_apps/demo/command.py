@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
@@ -46,143 +45,44 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import yaml
 
+from enavi_apps.demo.plans import (
+    BAGS_CALIBRATION,
+    BAGS_OTHER,
+    BAGS_TRAIN,
+    CALIBRATION,
+    CLOSED_LOOP,
+    DATASET,
+    EVALUATION,
+    EVALUATION_UNSEEN,
+    LOGS,
+    MODALITY_TITLES,
+    MODELS,
+    PLAN_FILE,
+    PLANS,
+    REPLAY,
+    REPORT,
+    RUNS,
+    DemoError,
+    DemoPlan,
+    DemoSettings,
+)
+from enavi_apps.demo.report import (
+    CLOSED_LOOP_DRIVERS,
+    closed_loop_metrics,
+    first_test_episode,
+    format_figure,
+    plot_paths,
+    plot_replay,
+    report_markdown,
+    test_episodes,
+)
 from enavi_apps.stages import MARKER_FOLDER, Stage, StageOutcome, run_stages
 from enavi_common.cli import EnaviError, atomic_output, command
-from enavi_policy.errors import PolicyError
 
 __all__ = ["PLANS", "DemoError", "DemoPlan", "build_stages", "main"]
-
-PLAN_FILE = "enavi_demo.json"
-"""The plan a demo folder was made with (``DIR/enavi_demo.json``)."""
-MODALITY_TITLES = {"rgb": "ENP-RGB", "event": "ENP-Event", "fusion": "ENP-Fusion"}
-
-
-class DemoError(PolicyError):
-    """A demo that cannot run, with the reason."""
-
-
-@dataclasses.dataclass(frozen=True)
-class DemoPlan:
-    """How big a demo is.
-
-    Attributes:
-        name: ``"default"`` or ``"quick"``.
-        train_paths: person paths on the training map (``office_a``).
-        train_episodes: person episodes on the training map, cycling through paths x subjects
-            (S1, S2) x lightings (normal, low); at least 3 per (path, lighting) so that the
-            manifest gives each group a validation and a test episode.
-        other_maps: held-out maps (generalization test): one episode per map and lighting, of
-            the first training path and subject S2.
-        other_lightings: the lightings of the held-out maps' episodes.
-        episode_duration_s: simulated seconds per person episode.
-        calibration_duration_s: simulated seconds of the calibration episode.
-        output_width: width of the synchronized images the policies see, pixels.
-        output_height: height of the synchronized images, pixels.
-        split: the manifest split trained on (normal light).
-        max_epochs: most training epochs per policy.
-        patience: early-stopping patience, epochs.
-        batch_size: training batch size.
-        closed_loop_duration_s: simulated seconds of the closed-loop episode.
-        starts: where the person episodes start on their paths (``enavi-sim --starts``):
-            ``origin`` (each path's first straight) or ``spread`` (along the path, turns included).
-    """
-
-    name: str
-    train_paths: tuple[str, ...]
-    train_episodes: int
-    other_maps: tuple[str, ...]
-    other_lightings: tuple[str, ...]
-    episode_duration_s: float
-    calibration_duration_s: float
-    output_width: int
-    output_height: int
-    split: str
-    max_epochs: int
-    patience: int
-    batch_size: int
-    closed_loop_duration_s: float
-    starts: str = "origin"
-
-    def fingerprint(self) -> str:
-        """A short hash of the plan: markers of another plan never count."""
-        text = json.dumps(dataclasses.asdict(self), sort_keys=True)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-PLANS = {
-    "default": DemoPlan(
-        name="default",
-        train_paths=("P1", "P2", "P3"),
-        train_episodes=36,
-        other_maps=("lab_b", "hallway_c"),
-        other_lightings=("normal", "low"),
-        episode_duration_s=8.0,
-        calibration_duration_s=6.0,
-        output_width=128,
-        output_height=72,
-        split="multi_normal",
-        max_epochs=15,
-        patience=8,
-        batch_size=32,
-        closed_loop_duration_s=12.0,
-    ),
-    "quick": DemoPlan(
-        name="quick",
-        train_paths=("P1",),
-        train_episodes=8,
-        other_maps=("lab_b",),
-        other_lightings=("normal",),
-        episode_duration_s=3.0,
-        calibration_duration_s=6.0,
-        output_width=128,
-        output_height=72,
-        split="single_normal",
-        max_epochs=3,
-        patience=3,
-        batch_size=32,
-        closed_loop_duration_s=5.0,
-    ),
-}
-"""The two demo sizes: the default and ``--quick``."""
-
-# Folder layout inside the demo folder.
-BAGS_TRAIN = "bags/train_map"
-BAGS_OTHER = "bags/other_maps"
-BAGS_CALIBRATION = "bags/calibration"
-CALIBRATION = "calibration"
-DATASET = "dataset"
-RUNS = "runs"
-EVALUATION = "evaluation"
-EVALUATION_UNSEEN = "evaluation_unseen_maps"
-MODELS = "models"
-REPLAY = "replay"
-CLOSED_LOOP = "closed_loop"
-REPORT = "report"
-LOGS = "logs"
-
-
-@dataclasses.dataclass(frozen=True)
-class DemoSettings:
-    """What the command line chose besides the plan.
-
-    Attributes:
-        plan: the demo's size.
-        threads: CPU threads for the torch stages.
-        progress: force progress bars even when stderr is not a terminal.
-        rgb_weights: the RGB encoder's initialisation (``imagenet`` where torchvision's weights are
-            cached, ``none`` otherwise).
-    """
-
-    plan: DemoPlan
-    threads: int
-    progress: bool
-    rgb_weights: str
-
 
 # --- calling the project's commands -------------------------------------------------------------
 
@@ -417,51 +317,22 @@ def _export(folder: Path) -> str:
 
 
 def _replay(folder: Path) -> str:
-    test = _first_test_episode(folder)
+    test = first_test_episode(folder)
     result = folder / REPLAY / "replay.json"
     with atomic_output(folder / REPLAY, directory=True) as temporary:
         argv = [str(folder / BAGS_TRAIN / test), "--model", str(folder / MODELS / "fusion.onnx")]
         argv += ["--params", str(folder / CALIBRATION / "sync.yaml"), "--json", str(temporary / result.name)]
         call_process("enavi-replay", "enavi_apps.replay", argv, folder / LOGS / "replay.log")
-        _plot_replay(temporary / result.name, temporary / "replay.png")
+        plot_replay(temporary / result.name, temporary / "replay.png")
     document = json.loads(result.read_text(encoding="utf-8"))
     latency = document["latency_ms"]["observation_to_twist"]
     return (
         f"{test}: {document['answered']}/{document['observations']} observations answered, MAE total "
-        f"{_number(document['model_mae']['total'])} (model), {_number(document['commanded_mae']['total'])} "
-        f"(Twist sent); observation->Twist p50 {_number(latency['p50'])} ms, p99 {_number(latency['p99'])} ms"
+        f"{format_figure(document['model_mae']['total'])} (model), "
+        f"{format_figure(document['commanded_mae']['total'])} (Twist sent); "
+        f"observation->Twist p50 {format_figure(latency['p50'])} ms, "
+        f"p99 {format_figure(latency['p99'])} ms"
     )
-
-
-def _plot_replay(result: Path, png: Path) -> None:
-    """Expert, model output and Twist sent over time, from enavi-replay's per-frame record."""
-    from matplotlib.figure import Figure  # noqa: PLC0415
-
-    document = json.loads(result.read_text(encoding="utf-8"))
-    frames = document["frames"]
-    if not frames:
-        msg = f"{result}: the replay answered no observation"
-        raise DemoError(msg)
-    keys = {"expert": "expert", "model output": "model", "Twist sent": "twist"}
-    t0 = frames[0]["stamp_ns"]
-    t_s = np.array([(f["stamp_ns"] - t0) / 1e9 for f in frames])
-    figure = Figure(figsize=(9, 5), dpi=110)
-    for row, (unit, column) in enumerate((("v (m/s)", 0), ("ω (rad/s)", 1)), 1):
-        axis = figure.add_subplot(2, 1, row)
-        for label, key in keys.items():
-            values = np.array([np.nan if f[key] is None else f[key][column] for f in frames], dtype=float)
-            axis.plot(t_s, values, label=label, linewidth=1.6 if key == "expert" else 1.0)
-        axis.set_ylabel(unit)
-        axis.grid(alpha=0.3)
-    figure.axes[0].set_title(f"enavi-replay: {Path(document['bag']).name} through the sync and policy nodes")
-    figure.axes[0].legend(fontsize=7)
-    figure.axes[1].set_xlabel("time (s)")
-    figure.tight_layout()
-    figure.savefig(png)
-
-
-CLOSED_LOOP_DRIVERS = {"ENP-Fusion": "fusion.json", "expert (reference)": "expert.json"}
-"""The closed-loop runs: the exported policy, and the simulated teleoperator on the same episode."""
 
 
 def _closed_loop(folder: Path, plan: DemoPlan) -> str:
@@ -479,63 +350,18 @@ def _closed_loop(folder: Path, plan: DemoPlan) -> str:
             argv = [*name, *episode, "--json", str(temporary / driver)]
             call_process("enavi-closed-loop", "enavi_apps.closed_loop", argv, log)
     rows = [
-        f"{label}: in view {_number(m['person_in_view_fraction'])}, "
-        f"progress {_number(m['path_progress_fraction'])}"
-        for label, m in _closed_loop_metrics(folder).items()
+        f"{label}: in view {format_figure(m['person_in_view_fraction'])}, "
+        f"progress {format_figure(m['path_progress_fraction'])}"
+        for label, m in closed_loop_metrics(folder).items()
     ]
     return "; ".join(rows)
-
-
-def _closed_loop_metrics(folder: Path) -> dict[str, dict[str, Any]]:
-    metrics = {}
-    for label, name in CLOSED_LOOP_DRIVERS.items():
-        document = json.loads((folder / CLOSED_LOOP / name).read_text(encoding="utf-8"))
-        metrics[label] = document["metrics"]
-    return metrics
-
-
-def _closed_loop_table(folder: Path) -> list[str]:
-    lines = [
-        "| driver | person in view | mean distance m | distance error m | losses | collisions | travelled m "
-        "| path progress |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for label, m in _closed_loop_metrics(folder).items():
-        lines.append(
-            f"| {label} | {_number(m['person_in_view_fraction'])} | {_number(m['mean_distance_m'])} | "
-            f"{_number(m['mean_distance_error_m'])} | {m['losses']} | {m['collisions']} | "
-            f"{_number(m['travelled_m'])} | {_number(m['path_progress_fraction'])} |"
-        )
-    return lines
-
-
-def _number(value: Any) -> str:
-    return "n/a" if value is None else f"{float(value):.3g}"
-
-
-def _test_episodes(folder: Path, lighting: str) -> list[str]:
-    """The training map's held-out test episodes under ``lighting`` (their bags are in bags/train_map)."""
-    manifest = json.loads((folder / DATASET / "manifest.json").read_text(encoding="utf-8"))
-    return sorted(
-        e["name"]
-        for e in manifest["episodes"]
-        if e["role"] == "test" and e["lighting"] == lighting and e["map"] == manifest["train_map"]
-    )
-
-
-def _first_test_episode(folder: Path) -> str:
-    names = _test_episodes(folder, "normal")
-    if not names:
-        msg = f"{folder / DATASET}: no normal-light test episode on the training map"
-        raise DemoError(msg)
-    return names[0]
 
 
 def _report(folder: Path, settings: DemoSettings, timings: Callable[[], list[StageOutcome]]) -> str:
     from enavi_sync.commands.dataset import main as dataset_main  # noqa: PLC0415
 
-    test = _first_test_episode(folder)
-    low_names = _test_episodes(folder, "low")
+    test = first_test_episode(folder)
+    low_names = test_episodes(folder, "low")
     low = low_names[0] if low_names else test
     with atomic_output(folder / REPORT, directory=True) as temporary:
         (temporary / "plots").mkdir()
@@ -548,144 +374,11 @@ def _report(folder: Path, settings: DemoSettings, timings: Callable[[], list[Sta
             )
         for source in sorted((folder / EVALUATION / "plots").glob("*.png")):
             shutil.copy2(source, temporary / "plots" / source.name)
-        _plot_paths(folder, [test, low], temporary / "plots" / "paths.png")
+        plot_paths(folder, [test, low], temporary / "plots" / "paths.png")
         shutil.copy2(folder / REPLAY / "replay.png", temporary / "plots" / "replay.png")
-        text = _report_markdown(folder, settings, timings(), test, low)
+        text = report_markdown(folder, settings, timings(), test, low)
         (temporary / "README.md").write_text(text, encoding="utf-8")
     return f"{REPORT}/README.md, {len(list((folder / REPORT / 'plots').glob('*.png')))} plots, 2 previews"
-
-
-def _plot_paths(folder: Path, episodes: Sequence[str], png: Path) -> None:
-    """The robot's and the person's paths in the map frame, from the simulator's ground truth."""
-    from matplotlib.figure import Figure  # noqa: PLC0415
-
-    figure = Figure(figsize=(4.2 * len(episodes), 4.2), dpi=110)
-    for column, name in enumerate(episodes, 1):
-        axis = figure.add_subplot(1, len(episodes), column)
-        with np.load(folder / BAGS_TRAIN / name / "enavi_ground_truth.npz", allow_pickle=False) as truth:
-            pose = truth["robot_pose"]
-            relative = truth["person_xy_m"]
-        cos, sin = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-        person_x = pose[:, 0] + cos * relative[:, 0] - sin * relative[:, 1]
-        person_y = pose[:, 1] + sin * relative[:, 0] + cos * relative[:, 1]
-        axis.plot(person_x, person_y, color="tab:orange", label="person")
-        axis.plot(pose[:, 0], pose[:, 1], color="tab:blue", label="robot (expert)")
-        axis.plot(pose[0, 0], pose[0, 1], "o", color="tab:blue")
-        axis.set_aspect("equal", adjustable="datalim")
-        axis.set_title(name, fontsize=8)
-        axis.set_xlabel("x (m)")
-        axis.set_ylabel("y (m)")
-        axis.grid(alpha=0.3)
-        axis.legend(fontsize=7)
-    figure.tight_layout()
-    figure.savefig(png)
-
-
-def _report_markdown(
-    folder: Path, settings: DemoSettings, outcomes: Sequence[StageOutcome], test: str, low: str
-) -> str:
-    plan = settings.plan
-    lines = [
-        "# eNavi demo report",
-        "",
-        f"Plan `{plan.name}` (`enavi-demo{' --quick' if plan.name == 'quick' else ''}"
-        f"{' --starts spread' if plan.starts == 'spread' else ''}`), "
-        f"RGB encoder initialisation `{settings.rgb_weights}`, policies trained on split `{plan.split}` "
-        f"(normal light) at {plan.output_width}x{plan.output_height} pixels.",
-        "",
-        "## Test MAE per lighting (Table 3 layout)",
-        "",
-        (folder / EVALUATION / "table3.md").read_text(encoding="utf-8").strip(),
-        "",
-    ]
-    unseen = folder / EVALUATION_UNSEEN / "table3.md"
-    if unseen.is_file():
-        lines += ["## Maps never trained on", "", unseen.read_text(encoding="utf-8").strip(), ""]
-    lines += [
-        "## Training",
-        "",
-        "| policy | epochs | best epoch | best validation MAE | wall s |",
-        "|---|---|---|---|---|",
-    ]
-    for modality, title in MODALITY_TITLES.items():
-        summary = json.loads((folder / RUNS / modality / "summary.json").read_text(encoding="utf-8"))
-        lines.append(
-            f"| {title} | {summary['epochs_run']} | {summary['best_epoch']} | "
-            f"{summary['best_val_mae_total']:.4f} | {summary['wall_time_s']:.0f} |"
-        )
-    replay = json.loads((folder / REPLAY / "replay.json").read_text(encoding="utf-8"))
-    latency = replay["latency_ms"]["observation_to_twist"]
-    lines += [
-        "",
-        "## Replay through the nodes",
-        "",
-        f"`enavi-replay` played `{Path(replay['bag']).name}` through enavi-sync-node and enavi-policy-node "
-        f"(ENP-Fusion, ONNX): {replay['answered']} of {replay['observations']} observations answered, "
-        f"{replay['twists']} Twists.",
-        "",
-        "| | linear MAE m/s | angular MAE rad/s | total MAE |",
-        "|---|---|---|---|",
-    ]
-    for label, key in (
-        ("model output", "model_mae"),
-        ("Twist sent (clamped, rate-limited)", "commanded_mae"),
-    ):
-        values = replay[key]
-        lines.append(
-            f"| {label} | {_number(values['linear_mps'])} | {_number(values['angular_rps'])} | "
-            f"{_number(values['total'])} |"
-        )
-    lines += [
-        "",
-        f"observation->Twist (wall clock, ms): p50 {_number(latency['p50'])}, p90 {_number(latency['p90'])}, "
-        f"p99 {_number(latency['p99'])}, max {_number(latency['max'])}.",
-        "",
-        "![replay](plots/replay.png)",
-        "",
-        f"## Closed loop ({plan.closed_loop_duration_s:g} simulated seconds, `enavi-closed-loop`)",
-        "",
-        *_closed_loop_table(folder),
-        "",
-    ]
-    lines += [
-        "## Pictures",
-        "",
-        f"Preview of `{test}` (normal light): RGB, events over grey RGB (ON red, OFF blue), actions:",
-        "",
-        "![normal light](preview_normal.png)",
-        "",
-        f"Preview of `{low}` (low light):",
-        "",
-        "![low light](preview_low.png)",
-        "",
-        "Paths of the robot (driven by the expert) and the person, map frame:",
-        "",
-        "![paths](plots/paths.png)",
-        "",
-        "Predicted and expert actions per test episode: `plots/<episode>.png`.",
-        "",
-        "## Stages",
-        "",
-        "| stage | wall s | CPU s | result |",
-        "|---|---|---|---|",
-    ]
-    lines += [
-        f"| {o.name} | {o.seconds:.1f}{' (earlier run)' if o.skipped else ''} | {_number(o.cpu_seconds)} | "
-        f"{o.summary} |"
-        for o in outcomes
-    ]
-    cpu = [o.cpu_seconds for o in outcomes if o.cpu_seconds is not None]
-    lines.append(
-        f"| total (without this stage) | {sum(o.seconds for o in outcomes):.1f} | {sum(cpu):.1f} | |"
-    )
-    load = os.getloadavg()
-    lines += [
-        "",
-        f"Load average when the report was written: {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f} "
-        f"on {os.cpu_count()} CPUs.",
-        "",
-    ]
-    return "\n".join(lines)
 
 
 def build_stages(settings: DemoSettings, timings: Callable[[], list[StageOutcome]]) -> list[Stage]:
