@@ -12,7 +12,7 @@ help:
 	@echo "make setup      create $(VENV) and install eNavi with its ROS interfaces (EXTRAS=$(EXTRAS))"
 	@echo "make test       run the whole test suite"
 	@echo "make test-fast  run the tests not marked slow"
-	@echo "make lint       ruff and mypy"
+	@echo "make lint       ruff, mypy and the architecture contracts (import-linter)"
 	@echo "make demo       the whole pipeline on the synthetic world into ./enavi-demo (DEMO_ARGS=...)"
 	@echo "make demo-quick the same, small (enavi-demo --quick --out enavi-demo-quick)"
 	@echo "make clean      remove build outputs (keeps $(VENV))"
@@ -33,6 +33,7 @@ lint: $(VENV)/.enavi-setup-complete
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 	$(PY) -m mypy
+	$(VENV)/bin/lint-imports --no-cache
 
 # make setup returns at once when nothing changed, so the demo always runs on a complete install.
 demo: setup
