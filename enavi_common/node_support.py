@@ -19,7 +19,9 @@ SIGINT/SIGTERM handler shuts the context down before ``finally`` runs, after whi
 published (``publisher's context is invalid``), so a node could not send its last zero Twist. Here
 rclpy installs no signal handler; SIGINT and SIGTERM raise ``KeyboardInterrupt`` in the spinning
 thread, the loop spins in bounded steps so the signal is seen within 0.1 s, and ``destroy_node``
-runs while the context is still valid.
+runs while the context is still valid. Further signals are ignored while ``destroy_node`` runs (a
+recorder closing its bag is not cut short by a second Ctrl-C), and ROS arguments rclpy cannot
+parse are refused in one line.
 """
 
 from __future__ import annotations
@@ -218,10 +220,14 @@ def run_node(
     """
     import sys  # noqa: PLC0415
 
+    from rclpy.impl.implementation_singleton import rclpy_implementation  # noqa: PLC0415
     from rclpy.utilities import remove_ros_args  # noqa: PLC0415 - rclpy only when running
 
     argv = list(sys.argv if args is None else args)
-    plain = remove_ros_args(args=argv)[1:]
+    try:
+        plain = remove_ros_args(args=argv)[1:]
+    except rclpy_implementation.RCLError as failure:  # e.g. a malformed --ros-args parameter
+        raise error(_bad_ros_arguments(failure)) from None
     if any(arg in ("-h", "--help") for arg in plain):
         print(f"usage: {prog} [--ros-args -p NAME:=VALUE ... --params-file FILE]\n\nparameters:\n{usage}")
         return 0
@@ -234,7 +240,10 @@ def run_node(
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
     from rclpy.utilities import ok, try_shutdown  # noqa: PLC0415
 
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy_implementation.RCLError as failure:
+        raise error(_bad_ros_arguments(failure)) from None
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     previous_sigint = signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
     node = None
@@ -247,12 +256,21 @@ def run_node(
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        signal.signal(signal.SIGTERM, previous_sigterm)
-        signal.signal(signal.SIGINT, previous_sigint)
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            if node is not None:
+                node.destroy_node()
+            try_shutdown()
+        finally:
+            signal.signal(signal.SIGTERM, previous_sigterm)
+            signal.signal(signal.SIGINT, previous_sigint)
     return 0
+
+
+def _bad_ros_arguments(failure: Exception) -> str:
+    """Rclpy's refusal of the command line, in one line (without the C source location)."""
+    return f"bad ROS arguments: {str(failure).split(', at ')[0]}"
 
 
 def _raise_keyboard_interrupt(signum: int, frame: object) -> None:

@@ -31,13 +31,11 @@ from __future__ import annotations
 import collections
 import dataclasses
 import importlib
-import signal
 import time
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from enavi_msgs.msg import RecorderStatus, TopicStatus, TriggerEvent
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -46,19 +44,15 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterUninitializedException,
 )
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-from rclpy.signals import SignalHandlerOptions
-from rclpy.utilities import ok as rclpy_ok
-from rclpy.utilities import try_shutdown
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
 from enavi_common.cli import command
+from enavi_common.node_support import run_node
 from enavi_msgs_py import typestore
 from enavi_recorder.cdr import CdrError, parse_event_packet, parse_image_info
 from enavi_recorder.config import EVENTS, IMAGE, ROLES, EpisodeInfo, RecorderConfig, TopicSpec
@@ -788,39 +782,25 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-def _interrupt(_signal_number: int, _frame: object) -> None:
-    raise KeyboardInterrupt
+def parameter_usage() -> str:
+    """One line per parameter: name, default, bounds, meaning (what ``enavi-recorder --help`` prints)."""
+    lines = []
+    for name, (default, description, ranges) in _PARAMETERS.items():
+        bounds = [r for key in ("floating_point_range", "integer_range") for r in ranges.get(key, [])]
+        limits = f" (>= {bounds[0].from_value:g} and <= {bounds[0].to_value:g})" if bounds else ""
+        lines.append(f"  {name} = {default!r}{limits}: {description}")
+    lines += [
+        f"  {name} = {default!r}: {description} (may be set between episodes)"
+        for name, (default, description) in _EPISODE_PARAMETERS.items()
+    ]
+    return "\n".join(lines)
 
 
 @command("enavi-recorder")
 def main(args: list[str] | None = None) -> int:
     """Run the recorder node until SIGINT or SIGTERM, which end the episode cleanly.
 
-    rclpy's own signal handler would shut the context down before the episode is closed (and
-    the closing messages could no longer reach ``/rosout``); here the signals raise
-    ``KeyboardInterrupt`` in the spinning thread, which spins in 0.1 s steps, and further
-    signals are ignored while the queue is written out and the bag closed.
+    :func:`enavi_common.node_support.run_node` keeps the context valid until the episode is closed
+    (so the closing messages still reach ``/rosout``) and ignores further signals meanwhile.
     """
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except _rclpy.RCLError as error:  # e.g. a malformed --ros-args parameter
-        msg = f"bad ROS arguments: {str(error).split(', at ')[0]}"
-        raise RecorderError(msg) from None
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
-    node: RecorderNode | None = None
-    try:
-        node = RecorderNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy_ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if node is not None:
-            node.destroy_node()
-        try_shutdown()
-    return 0
+    return run_node(RecorderNode, args, prog="enavi-recorder", usage=parameter_usage(), error=RecorderError)
