@@ -41,7 +41,7 @@ command -v c++ >/dev/null 2>&1 || command -v g++ >/dev/null 2>&1 || fail "no C++
   || fail "the Python headers for $python_cmd are missing (Debian: apt install python${py_version}-dev)"
 
 # --- is everything installed already? ----------------------------------------------------------
-inputs_hash=$( { echo "$extras $py_version"; cat pyproject.toml; find enavi_msgs_py -name '*.msg' -o -name 'CMakeLists.txt' -o -name '*.cmake' -o -name 'package.xml' | sort | xargs cat; } | sha256sum | cut -c1-16)
+inputs_hash=$( { echo "$extras $py_version"; cat pyproject.toml; { find enavi_msgs_py -name '*.msg' -o -name 'CMakeLists.txt' -o -name '*.cmake' -o -name 'package.xml' -o -name '*.in' -o -path '*_pip_build/*.py'; find . -mindepth 2 -maxdepth 2 -name package.xml; } | sort | xargs cat; } | sha256sum | cut -c1-16)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$inputs_hash" ] && "$venv/bin/python" -c 'import rclpy, enavi_msgs.msg' >/dev/null 2>&1; then
   step "up to date: $venv (delete $stamp to force a reinstall)"
   exit 0

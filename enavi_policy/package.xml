@@ -1,0 +1,36 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>enavi_policy</name>
+  <version>0.1.0</version>
+  <description>
+    eNavi policies: the ENP models (RGB, Event, Fusion) and a detector+PID baseline, their training,
+    evaluation and ONNX export, and enavi-policy-node, synchronized observations in, safe velocity
+    commands out.
+  </description>
+  <maintainer email="maintainers@enavi.dev">eNavi maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <!-- ROS packages (apt on the robot; the [ros] extra elsewhere). -->
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>enavi_msgs</exec_depend>
+  <exec_depend>enavi_sync</exec_depend>
+
+  <!-- Python packages that have a rosdep key; the others come from pip with eNavi itself
+       (pyproject.toml's dependencies). -->
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-h5py</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <export>
+    <!-- Built and installed by pip (pyproject.toml), not by colcon: see docs/robot-packaging.md. -->
+    <build_type>ament_python</build_type>
+  </export>
+</package>
