@@ -17,8 +17,8 @@ Modules, from the world's parts to its shells:
 - :mod:`enavi_sim.config`: every knob, episode specs, presets;
 - :mod:`enavi_sim.episode`, :mod:`enavi_sim.cli`: rosbag2 folders with sidecars, ``enavi-sim``;
 - :mod:`enavi_sim.node`: ``enavi-sim-node``, the world live in closed loop (the only rclpy user);
-- :mod:`enavi_sim.analysis`: the lesson measures (expert correlations, RGB detector recall,
-  event localisation) on decoded episodes.
-- :mod:`benchmarks.sim`: ``enavi-bench sim``, the world's speed in simulated seconds per wall
-  second.
+- :mod:`enavi_sim.analysis`: ``enavi-sim-analysis``, the lesson measures (expert correlations, RGB
+  detector recall, event localisation) on decoded episodes.
+
+The world's speed is measured by ``enavi-bench sim`` (:mod:`benchmarks.sim`).
 """
