@@ -52,7 +52,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sim.errors import SimError
+from enavi_sim.errors import SimError, require_non_negative, require_positive
 
 __all__ = ["PHOTOCURRENT_UNITS_PER_WHITE", "EventBatch", "EventCameraParams", "EventSensor"]
 
@@ -96,16 +96,14 @@ class EventCameraParams:
 
     def __post_init__(self) -> None:
         """Refuse values the model cannot run with, naming the field."""
-        for name in ("threshold_on", "threshold_off", "cutoff_hz", "max_events_per_s"):
-            value = getattr(self, name)
-            if not value > 0:
-                msg = f"event camera {name} must be positive, got {value}"
-                raise SimError(msg)
-        for name in ("threshold_sigma", "refractory_s", "leak_rate_hz", "leak_jitter", "shot_noise_dark_hz"):
-            value = getattr(self, name)
-            if value < 0:
-                msg = f"event camera {name} must not be negative, got {value}"
-                raise SimError(msg)
+        require_positive(
+            self, ("threshold_on", "threshold_off", "cutoff_hz", "max_events_per_s"), "event camera"
+        )
+        require_non_negative(
+            self,
+            ("threshold_sigma", "refractory_s", "leak_rate_hz", "leak_jitter", "shot_noise_dark_hz"),
+            "event camera",
+        )
         if self.lin_log_threshold <= 1.0:
             msg = f"event camera lin_log_threshold must exceed 1 (continuity), got {self.lin_log_threshold}"
             raise SimError(msg)

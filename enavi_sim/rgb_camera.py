@@ -28,7 +28,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sim.errors import SimError
+from enavi_sim.errors import SimError, require_positive
 
 __all__ = ["RgbCamera", "RgbCameraParams"]
 
@@ -73,11 +73,9 @@ class RgbCameraParams:
 
     def __post_init__(self) -> None:
         """Refuse values the model cannot run with, naming the field."""
-        for name in ("electrons_per_white", "full_well_e", "target_mean_dn", "gamma"):
-            value = getattr(self, name)
-            if not value > 0:
-                msg = f"RGB camera {name} must be positive, got {value}"
-                raise SimError(msg)
+        require_positive(
+            self, ("electrons_per_white", "full_well_e", "target_mean_dn", "gamma"), "RGB camera"
+        )
         if not 8 <= self.adc_bits <= 16:
             msg = f"RGB camera adc_bits must be 8..16, got {self.adc_bits}"
             raise SimError(msg)
