@@ -15,7 +15,7 @@ Three measures, the ones the tests and the README state:
   histogram box-filtered over a person-sized window; recall = frames whose peak lies inside the
   person's true box. Also the ratio of event density inside the box to outside.
 
-``python -m enavi_sim.analysis DIR`` prints them for every episode folder in DIR.
+``enavi-sim-analysis DIR`` prints them for every episode folder in DIR.
 """
 
 from __future__ import annotations
@@ -34,11 +34,11 @@ import numpy.typing as npt
 import yaml
 from rosbags.rosbag2 import Reader
 
+from enavi_common.cli import command
 from enavi_msgs_py import typestore
 from enavi_sim.config import SimError
 from enavi_sim.episode import GROUND_TRUTH_FILE, METADATA_FILE
-from enavi_sync.cli import command
-from enavi_sync.evt3 import Evt3Decoder
+from enavi_sync.codec.evt3 import Evt3Decoder
 
 __all__ = [
     "EpisodeData",
@@ -61,7 +61,7 @@ class EpisodeData:
         truth: the ground-truth sidecar's arrays.
         image_stamps_ns: header stamps of the published frames.
         images: (N, H, W, 3) uint8 frames (only if asked for).
-        cd: decoded CD events (``enavi_sync.evt3.CD_DTYPE``).
+        cd: decoded CD events (``enavi_sync.codec.evt3.CD_DTYPE``).
         triggers: decoded trigger edges.
         commands: (M, 3) record time ns, linear.x, angular.z of /commands/velocity.
         joy: (K, 1 + axes) header stamp ns and axes of /joy.
@@ -421,7 +421,7 @@ def lesson_report(folder: Path, *, hog_every: int = 3) -> dict[str, Any]:
 @command("enavi-sim-analysis")
 def main(argv: list[str] | None = None) -> int:
     """Print the lesson measures of every person episode under DIR."""
-    parser = argparse.ArgumentParser(prog="python -m enavi_sim.analysis", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="enavi-sim-analysis", description=__doc__.split("\n")[0])
     parser.add_argument("folder", type=Path, help="an episode folder, or a folder of them")
     parser.add_argument("--hog-every", type=int, default=3, help="run the HOG detector on every n-th frame")
     args = parser.parse_args(argv)

@@ -1,6 +1,6 @@
 """EVT 3.0 codec properties against a plain-Python reference decoder (hypothesis).
 
-The reference below is the decoding rules of ``enavi_sync.evt3`` written as simply as possible,
+The reference below is the decoding rules of ``enavi_sync.codec.evt3`` written as simply as possible,
 one word at a time; the numba kernels must agree with it on any word sequence, including
 hostile ones, split anywhere, decoded to arrays, scanned, or counted into histograms window by
 window.
@@ -16,15 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from enavi_sync.evt3 import (
-    CD_DTYPE,
-    TRIGGER_DTYPE,
-    Evt3Decoder,
-    Evt3Encoder,
-    PixelMap,
-    encode_evt3,
-    readout_order,
-)
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder, PixelMap
+from enavi_sync.codec.evt3_encoder import Evt3Encoder, encode_evt3, readout_order
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
