@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from enavi_policy.model.modeling import load_backbone_weights
-from enavi_policy.pretrain_rgb import box_iou, main
+from enavi_policy.training.pretrain_rgb import box_iou, main
 from enavi_testing.policy_episodes import write_blob_episode
 
 HEIGHT, WIDTH = 48, 64

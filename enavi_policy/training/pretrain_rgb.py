@@ -54,12 +54,12 @@ import torch
 import torchvision
 from torch import nn
 
-from enavi_policy.model.configuration import IMAGENET_MEAN, IMAGENET_STD
+from enavi_common.cli import atomic_output, command
 from enavi_common.version import software_version
 from enavi_policy.errors import PolicyError
+from enavi_policy.model.configuration import IMAGENET_MEAN, IMAGENET_STD
 from enavi_policy.model.modeling import BACKBONE_FEATURES
 from enavi_sync.formats import episode_file as ef
-from enavi_common.cli import atomic_output, command
 
 __all__ = [
     "REPORT_SUFFIX",
