@@ -21,7 +21,7 @@ Every report also has a "constant mean" row (the training split's mean action, p
 every frame) and a "constant median" row (its per-dimension median: the best constant under the L1
 loss, which a policy that ignores its inputs converges to): the floors a learned policy must beat.
 
-``REPORT/`` (written atomically, complete or absent):
+``REPORT/`` (written atomically, complete or absent; checked writable before the evaluation runs):
 
 - ``table3.md``, ``summary.csv``: per method and lighting, frames and linear/angular/total MAE;
 - ``episodes.csv``, ``episodes.md``: the same per episode;
@@ -61,7 +61,7 @@ from enavi_policy.data import EpisodeRef, split_episodes
 from enavi_policy.errors import PolicyError
 from enavi_policy.metrics import mae
 from enavi_sync import episode_file as ef
-from enavi_sync.cli import atomic_output, command
+from enavi_sync.cli import atomic_output, check_output, command
 
 __all__ = [
     "EpisodeScore",
@@ -500,9 +500,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(max(1, args.threads))
     if not args.checkpoint and not args.baseline:
         parser.error("give at least one --checkpoint or --baseline detector-pid")
-    if args.report.exists() and not args.overwrite:
-        msg = f"{args.report} exists already (use --overwrite to replace it)"
-        raise PolicyError(msg)
+    check_output(args.report, overwrite=args.overwrite)  # before the evaluation, not after it
     if args.manifest_split:
         manifest_split = args.manifest_split
     elif args.checkpoint:
@@ -516,6 +514,8 @@ def main(argv: list[str] | None = None) -> int:
         msg = f"{args.data}: split {manifest_split!r} has no {args.split!r} episodes"
         raise PolicyError(msg)
     train = split_episodes(args.data, manifest_split, "train")
+    for ref in (*episodes, *train):
+        ef.read_header(ref.path)  # a damaged episode file is refused now, not halfway through
     policies = [load_policy(c, device=args.device) for c in args.checkpoint]
     methods = [policy_method(p, label=label) for p, label in zip(policies, _labels(policies), strict=True)]
     if args.baseline:

@@ -53,7 +53,7 @@ from enavi_policy.checkpoint import (
 from enavi_policy.configuration import software_version
 from enavi_policy.errors import PolicyError
 from enavi_policy.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
-from enavi_sync.cli import atomic_output, command
+from enavi_sync.cli import atomic_output, check_output, command
 
 __all__ = [
     "ONNX_OPSET",
@@ -257,9 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="the file to write (.onnx / .pt)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing file")
     args = parser.parse_args(argv)
-    if args.out.exists() and not args.overwrite:
-        msg = f"{args.out} exists already (use --overwrite to replace it)"
-        raise PolicyError(msg)
+    check_output(args.out, overwrite=args.overwrite)
     exporter = export_onnx if args.format == "onnx" else export_torchscript
     worst = exporter(args.checkpoint, args.out, overwrite=args.overwrite)
     opset = f", opset {ONNX_OPSET}" if args.format == "onnx" else ""
@@ -287,6 +285,7 @@ def _import_authors(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, required=True, help="the checkpoint folder to write")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing folder")
     args = parser.parse_args(argv)
+    check_output(args.out, overwrite=args.overwrite)
     model, report = load_authors_state_dict(
         args.state_dict,
         action_scale=(args.action_scale[0], args.action_scale[1]),

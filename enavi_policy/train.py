@@ -5,11 +5,18 @@ One variant::
     enavi-train --data DATA --split single_normal --modality fusion --out runs/fusion \\
         [--config FILE] [--rgb-weights imagenet|none|PATH] [--resume] [--overwrite]
 
-The run folder ``OUT`` receives ``train_config.json`` (at once), ``log.csv`` (a row per epoch),
+The run folder ``OUT`` receives ``train_config.json`` (once the data is read and the model built),
+``log.csv`` (a row per epoch),
 ``best/`` (the checkpoint of the best validation epoch, see :mod:`enavi_policy.checkpoint`),
 ``last/`` (the resume state after the last finished epoch), ``summary.json`` (when the run ends)
 and ``tensorboard/`` when TensorBoard is installed. ``--resume`` continues a stopped run from
 ``last/``; the saved configuration is used and any conflicting flag is refused.
+
+A run that fails (or is killed) before its first epoch is saved leaves no resumable state: what
+it wrote is removed when it fails, and a rerun of the same command over what a killed one left
+(only ``train_config.json``, ``log.csv``, ``best/``, ``tensorboard/``, no ``last/``) starts it
+again. Every file of the run folder is written atomically; a full disk or a read-only ``--out``
+ends the command in one line naming the file.
 
 The recipe is the paper's (section 5.A): AdamW (lr 2e-4, weight decay 3e-4), batch 64, L1 loss on
 the normalised action, early stopping when the validation MAE has not improved for 8 epochs, at
@@ -76,7 +83,7 @@ from enavi_policy.data import (
 )
 from enavi_policy.errors import PolicyError
 from enavi_policy.modeling import ACTION, OBS_EVENTS, OBS_RGB, ENPPolicy, build_policy
-from enavi_sync.cli import atomic_output, command
+from enavi_sync.cli import atomic_output, command, create_output_folder, remove_empty_folder
 from enavi_sync.dataset import SPLITS
 
 __all__ = [
@@ -217,18 +224,18 @@ def _check_resume(saved: TrainConfig, given: TrainConfig, explicit: set[str]) ->
 
 
 class _Log:
-    """Per-epoch CSV (and TensorBoard where installed) log of the main process."""
+    """Per-epoch CSV (and TensorBoard where installed) log of the main process.
+
+    The CSV is rewritten whole, atomically, after each epoch: a full disk never leaves a cut row.
+    """
 
     def __init__(self, out_dir: Path, resume_epoch: int) -> None:
         self.path = out_dir / LOG_FILE
-        rows: list[dict[str, str]] = []
+        self.rows: list[dict[str, Any]] = []
         if resume_epoch and self.path.is_file():
             with self.path.open(newline="", encoding="utf-8") as stream:
-                rows = [r for r in csv.DictReader(stream) if int(r["epoch"]) <= resume_epoch]
-        with self.path.open("w", newline="", encoding="utf-8") as stream:
-            writer = csv.DictWriter(stream, fieldnames=LOG_COLUMNS)
-            writer.writeheader()
-            writer.writerows(rows)
+                self.rows = [r for r in csv.DictReader(stream) if int(r["epoch"]) <= resume_epoch]
+        self._save()
         self.tensorboard: Any = None
         try:
             from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 - optional
@@ -237,11 +244,18 @@ class _Log:
         except ImportError:
             pass
 
+    def _save(self) -> None:
+        with (
+            atomic_output(self.path, overwrite=True) as temporary,
+            temporary.open("w", newline="", encoding="utf-8") as stream,
+        ):
+            writer = csv.DictWriter(stream, fieldnames=LOG_COLUMNS)
+            writer.writeheader()
+            writer.writerows(self.rows)
+
     def write(self, row: Mapping[str, float]) -> None:
-        with self.path.open("a", newline="", encoding="utf-8") as stream:
-            csv.DictWriter(stream, fieldnames=LOG_COLUMNS).writerow(
-                {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
-            )
+        self.rows.append({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        self._save()
         if self.tensorboard is not None:
             epoch = int(row["epoch"])
             for key, value in row.items():
@@ -254,18 +268,57 @@ class _Log:
             self.tensorboard.close()
 
 
-def _prepare_out_dir(out_dir: Path, *, resume: bool, overwrite: bool) -> None:
+# What a run writes before its first epoch is saved (last/): all a run folder without last/ may hold
+# for a rerun to start it again.
+_UNSAVED_RUN_ENTRIES = frozenset({"train_config.json", LOG_FILE, "best", "tensorboard"})
+
+
+def _never_saved(out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds only what a run that never saved its first epoch leaves."""
+    if not out_dir.is_dir() or (out_dir / "last").exists() or (out_dir / SUMMARY_FILE).exists():
+        return False
+    entries = list(out_dir.iterdir())
+    return bool(entries) and all(
+        e.name in _UNSAVED_RUN_ENTRIES or (e.name.startswith(".") and ".partial-" in e.name) for e in entries
+    )
+
+
+def _remove_unsaved_run(out_dir: Path, *, created: bool) -> None:
+    """After a failure before the first epoch was saved: remove what the run wrote (nothing to resume)."""
+    if not _never_saved(out_dir):
+        return
+    for entry in out_dir.iterdir():
+        if entry.is_dir():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+    if created:
+        remove_empty_folder(out_dir)
+
+
+def _prepare_out_dir(out_dir: Path, *, resume: bool, overwrite: bool, say: Callable[[str], None]) -> bool:
+    """Check (and make) the run folder; return whether it was created here."""
     if resume:
         if not (out_dir / "last" / CONFIG_FILE).is_file():
-            msg = f"{out_dir}: nothing to resume (no last/ checkpoint)"
+            if _never_saved(out_dir):
+                msg = (
+                    f"{out_dir}: the run there stopped before its first epoch was saved (no last/): "
+                    "nothing to resume; run the same command without --resume to start it again"
+                )
+            else:
+                msg = f"{out_dir}: nothing to resume (no last/ checkpoint)"
             raise PolicyError(msg)
-        return
+        return False
     if out_dir.exists() and any(out_dir.iterdir()):
-        if not overwrite:
+        if _never_saved(out_dir):
+            say(f"{out_dir}: the run there stopped before its first epoch was saved; starting it again")
+            shutil.rmtree(out_dir)
+        elif not overwrite:
             msg = f"{out_dir} exists already (use --resume to continue it or --overwrite to replace it)"
             raise PolicyError(msg)
-        shutil.rmtree(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+        else:
+            shutil.rmtree(out_dir)
+    return create_output_folder(out_dir)
 
 
 class _Run:
@@ -594,9 +647,10 @@ def train_policy(
     say: Callable[[str], None] = (
         (lambda line: print(line, file=stream, flush=True)) if process.main else (lambda line: None)
     )
+    created = False
     try:
         if process.main:
-            _prepare_out_dir(out_dir, resume=resume, overwrite=overwrite)
+            created = _prepare_out_dir(out_dir, resume=resume, overwrite=overwrite, say=say)
         if process.world_size > 1:
             dist.barrier()
         if resume:
@@ -610,9 +664,6 @@ def train_policy(
             )
             train_config = _check_resume(saved_train, train_config, explicit)
             model_config = read_policy_config(out_dir / "last")
-        if process.main:
-            with atomic_output(out_dir / "train_config.json", overwrite=True) as temporary:
-                temporary.write_text(json.dumps(train_config.to_dict(), indent=2) + "\n", encoding="utf-8")
         return _train(
             Path(data_dir),
             out_dir,
@@ -625,6 +676,10 @@ def train_policy(
             say=say,
             started=started,
         )
+    except BaseException:
+        if process.main and not resume:
+            _remove_unsaved_run(out_dir, created=created)
+        raise
     finally:
         if process.world_size > 1 and dist.is_initialized():
             dist.destroy_process_group()
@@ -654,6 +709,9 @@ def _train(
         progress=progress,
         say=say,
     )
+    if process.main:  # written once the data is read and the model is built: training starts
+        with atomic_output(out_dir / "train_config.json", overwrite=True) as temporary:
+            temporary.write_text(json.dumps(config.to_dict(), indent=2) + "\n", encoding="utf-8")
     stopped, state = run.run()
     rates = state["samples_per_s"]
     result = TrainResult(

@@ -45,7 +45,7 @@ import numpy as np
 import numpy.typing as npt
 
 from enavi_msgs_py import typestore
-from enavi_sync.cli import EnaviError, command
+from enavi_sync.cli import EnaviError, check_output, command, positive_int
 from enavi_sync.episode_source import feed_message, load_ground_truth, open_source, raw_messages
 from enavi_sync.event_packet import parse_event_packet
 from enavi_sync.homography import Calibration, save_calibration
@@ -350,12 +350,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, type=Path, help="homography file to write (YAML)")
     parser.add_argument("--params", type=Path, help="sync parameters (topics, trigger); default built-in")
     parser.add_argument("--pattern", default="8x5", help="inner corners of the board, COLUMNSxROWS")
-    parser.add_argument("--min-views", type=int, default=2, help="fewest board poses seen by both cameras")
+    parser.add_argument(
+        "--min-views", type=positive_int, default=2, help="fewest board poses seen by both cameras"
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args(argv)
-    if args.out.exists() and not args.overwrite:
-        msg = f"{args.out} exists already (use --overwrite to replace it)"
-        raise EnaviError(msg)
+    check_output(args.out, overwrite=args.overwrite)
     params = load_params_file(args.params) if args.params else SyncParams()
     try:
         result = calibrate(args.bag, params, pattern=_pattern(args.pattern), min_views=args.min_views)

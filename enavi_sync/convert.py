@@ -3,14 +3,27 @@
 ::
 
     enavi-convert BAG|DIR... --out DIR [--params params/sync.yaml] [--jobs N] [--overwrite]
+                  [--compression deflate|blosc-lz4]
 
 Each episode folder becomes ``DIR/<episode>.h5`` (:mod:`enavi_sync.episode_file`), written
 atomically, and ``DIR/manifest.json`` is rebuilt from every episode file in ``DIR``
 (:mod:`enavi_sync.dataset`, keeping an existing manifest's seed and training map). Episodes run in
 parallel processes (``--jobs``). An episode whose file exists with the same sync-parameter hash
 (output parameters and calibration) is skipped; one made with other parameters is refused unless
-``--overwrite``. A bad episode fails with its reason while the others finish; the exit status is 1
+``--overwrite``; one made from another bag (two episodes of one name) is refused naming both bags.
+Two bags of one run with the same episode name both fail, naming each other: one file cannot
+hold both. A bad episode fails with its reason while the others finish; the exit status is 1
 if any failed. A summary table ends the run.
+
+``rgb`` and ``events`` are compressed with deflate by default, which any HDF5 reader opens;
+``--compression blosc-lz4`` (or the sync parameter ``compression``) writes Blosc LZ4 instead,
+faster and larger, readable only with the Blosc plugin (``import hdf5plugin``). The choice does
+not change the rows: it is not part of the sync-parameter hash.
+
+Where it writes: ``--out`` is created (and checked writable) before any work, and removed again
+if the run leaves nothing in it. A full disk fails the episode being written, naming the file and
+the reason; nothing half-written is left. Hidden temporaries of a killed run (``.<name>.partial-*``,
+older than this run) are removed. Worker processes end with the command, even when it is killed.
 
 An episode fails, leaving no file, when: its bag or sidecar is unreadable or marked broken, a
 required topic (events, image; odometry except in calibration episodes) is missing or mistyped,
@@ -25,6 +38,7 @@ import concurrent.futures
 import dataclasses
 import importlib.metadata
 import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -36,7 +50,17 @@ from tqdm import tqdm
 
 from enavi_sync import dataset
 from enavi_sync import episode_file as ef
-from enavi_sync.cli import EXIT_FAILURE, EnaviError, command
+from enavi_sync.cli import (
+    EXIT_FAILURE,
+    EnaviError,
+    command,
+    create_output_folder,
+    die_with_parent,
+    positive_int,
+    remove_empty_folder,
+    remove_stale_partials,
+    write_failure,
+)
 from enavi_sync.episode_source import (
     EpisodeSource,
     find_episodes,
@@ -128,8 +152,16 @@ def _check_existing(path: Path, bag: Path, params_hash: str, overwrite: bool) ->
     try:
         header = ef.read_header(path)
     except ef.EpisodeError:
-        return None  # not a complete episode file: convert over it
-    if header.sync_params_sha256 == params_hash and Path(header.source_bag) == bag:
+        return None  # not a complete (or an intact) episode file: convert over it
+    same_params = header.sync_params_sha256 == params_hash
+    if Path(header.source_bag) != bag:
+        other = "" if same_params else " (and with other sync parameters)"
+        msg = (
+            f"{path} exists, made from another bag with the same episode name, {header.source_bag}{other}: "
+            "rename one episode (its sidecar's 'episode'), or use --overwrite to replace it"
+        )
+        raise SyncError(msg)
+    if same_params:
         return "skip"
     msg = f"{path} exists, made from {header.source_bag} with other sync parameters (use --overwrite)"
     raise SyncError(msg)
@@ -144,7 +176,10 @@ def convert_episode(
     overwrite: bool = False,
     progress: bool = False,
 ) -> EpisodeResult:
-    """Convert one episode folder; never raises for bad input (the result says why it failed)."""
+    """Convert one episode folder; never raises for bad input (the result says why it failed).
+
+    A full disk or an unwritable ``out_dir`` is bad input too: the reason names the file.
+    """
     started = time.perf_counter()
     bag_path = Path(bag).resolve()
     result = EpisodeResult(bag=str(bag_path), name=bag_path.name, status="failed")
@@ -160,6 +195,12 @@ def convert_episode(
     except MemoryError:
         result.status = "failed"
         result.reason = "out of memory"
+    except OSError as error:
+        number = write_failure(error)
+        if number is None:
+            raise
+        result.status = "failed"
+        result.reason = f"{error.filename or result.file or out_dir}: {os.strerror(number)}"
     result.wall_s = time.perf_counter() - started
     return result
 
@@ -186,6 +227,9 @@ class _Conversion:
             result.status, result.reason = "skipped", "up to date"
             result.frames, result.repairs = header.frames, header.repairs
             return
+        replaced = _source_bag_of(path)
+        if replaced is not None and Path(replaced) != source.path:
+            result.warnings.append(f"{path} was made from {replaced}; --overwrite replaces it with this bag")
         sync = self._synchronizer()
         truth = load_ground_truth(source.ground_truth) if source.ground_truth is not None else None
         result.warnings += [f"no {role} topic: its labels are NaN" for role in source.missing]
@@ -205,6 +249,7 @@ class _Conversion:
             attrs=attrs,
             overwrite=True,
             ground_truth=GROUND_TRUTH_ROWS if truth is not None else None,
+            compression=params.compression,
         ) as writer:
             synchronize_episode(
                 source, sync, lambda frame: self._write(writer, sync, truth, frame), on_message=bar.update
@@ -274,6 +319,48 @@ class _Conversion:
                 f"repairs {_short(sync.repairs())}"
             )
             raise SyncError(msg)
+
+
+def _source_bag_of(path: Path) -> str | None:
+    """The bag an existing episode file was made from, or None (no file, or not an intact one)."""
+    if not path.exists():
+        return None
+    try:
+        return ef.read_header(path).source_bag
+    except ef.EpisodeError:
+        return None
+
+
+def _same_names(bags: Sequence[Path], params: SyncParams) -> dict[Path, str]:
+    """A failure reason for every bag whose episode name another bag of this run has too."""
+    by_name: dict[str, list[Path]] = {}
+    for bag in bags:
+        try:
+            name = open_source(bag, params).name
+        except EnaviError:
+            continue  # its conversion fails with the reason
+        by_name.setdefault(name, []).append(Path(bag).resolve())
+    reasons: dict[Path, str] = {}
+    for name, group in by_name.items():
+        if len(group) < 2:
+            continue
+        for bag in group:
+            others = ", ".join(str(other) for other in group if other != bag)
+            reasons[bag] = (
+                f"{bag} and {others} are both episode {name!r}: one file ({name}.h5) cannot hold both; "
+                "rename one (its sidecar's 'episode'); neither was converted"
+            )
+    return reasons
+
+
+def _worker_failed(bag: Path, error: BaseException) -> EpisodeResult:
+    """The result of an episode whose worker process died or raised (never a traceback as the UI)."""
+    reason = (
+        "its worker process died (killed, or out of memory)"
+        if isinstance(error, concurrent.futures.process.BrokenProcessPool)
+        else f"{type(error).__name__}: {error}"
+    )
+    return EpisodeResult(bag=str(bag.resolve()), name=bag.name, status="failed", reason=reason)
 
 
 def _short(repairs: dict[str, Any]) -> str:
@@ -358,8 +445,15 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--out", required=True, type=Path, help="dataset folder to write")
     parser.add_argument("--params", type=Path, help="sync parameters (default: the built-in defaults)")
-    parser.add_argument("--jobs", type=int, default=1, help="episodes converted in parallel (processes)")
+    parser.add_argument(
+        "--jobs", type=positive_int, default=1, help="episodes converted in parallel (processes)"
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    parser.add_argument(
+        "--compression",
+        choices=ef.COMPRESSIONS,
+        help="rgb/events compression (default: the sync parameter compression, deflate)",
+    )
     parser.add_argument(
         "--progress", action="store_true", help="progress bars even when stderr is no terminal"
     )
@@ -370,43 +464,29 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Convert episodes; exit 1 if any failed (the others are still written)."""
     args = _parser().parse_args(argv)
-    if args.jobs < 1:
-        msg = f"--jobs must be at least 1, not {args.jobs}"
-        raise EnaviError(msg)
     params = load_params_file(args.params) if args.params else SyncParams()
+    if args.compression is not None:
+        params = dataclasses.replace(params, compression=args.compression)
     calibration = load_calibration(params.homography_file) if params.homography_file else None
     bags = find_episodes(args.inputs)
-    args.out.mkdir(parents=True, exist_ok=True)
-    show = args.progress or sys.stderr.isatty()
-    results: list[EpisodeResult] = []
-    bar = tqdm(total=len(bags), desc="episodes", unit="ep", disable=not show, file=sys.stderr)
-    if args.jobs == 1 or len(bags) == 1:
-        for bag in bags:
-            results.append(
-                convert_episode(
-                    str(bag), str(args.out), params, calibration, overwrite=args.overwrite, progress=show
-                )
-            )
-            bar.update()
-    else:
-        context = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=args.jobs, mp_context=context) as pool:
-            futures = [
-                pool.submit(
-                    convert_episode, str(bag), str(args.out), params, calibration, overwrite=args.overwrite
-                )
-                for bag in bags
-            ]
-            for future in concurrent.futures.as_completed(futures):
-                results.append(future.result())
-                bar.update()
-    bar.close()
+    created = create_output_folder(args.out)
+    for stale in remove_stale_partials(args.out, "*.h5") + remove_stale_partials(args.out, "manifest.json"):
+        print(f"enavi-convert: removed {stale} (left by an interrupted run)", file=sys.stderr)
+    try:
+        results = _convert_all(bags, args, params, calibration)
+        manifest, manifest_error = None, ""
+        try:
+            manifest = _manifest(args.out)
+        except EnaviError as error:
+            manifest_error = str(error)
+    finally:
+        if created:
+            remove_empty_folder(args.out)  # nothing was written: leave no empty --out behind
     order = {str(Path(bag).resolve()): index for index, bag in enumerate(bags)}
     results.sort(key=lambda r: order.get(r.bag, 0))
     for r in results:
         for warning in r.warnings:
             print(f"enavi-convert: warning: {r.name}: {warning}", file=sys.stderr)
-    manifest = _manifest(args.out)
     print(_table(results))
     failed = [r for r in results if r.status == "failed"]
     converted = sum(r.status == "converted" for r in results)
@@ -415,4 +495,51 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{converted} converted, {skipped} up to date, {len(failed)} failed{where}")
     for r in failed:
         print(f"enavi-convert: {r.name}: {r.reason}", file=sys.stderr)
-    return EXIT_FAILURE if failed else 0
+    if manifest_error:
+        print(f"enavi-convert: {manifest_error}", file=sys.stderr)
+    return EXIT_FAILURE if failed or manifest_error else 0
+
+
+def _convert_all(
+    bags: Sequence[Path], args: argparse.Namespace, params: SyncParams, calibration: Calibration | None
+) -> list[EpisodeResult]:
+    """Convert every bag (in ``--jobs`` worker processes); refuse bags that share an episode name."""
+    show = args.progress or sys.stderr.isatty()
+    refused = _same_names(bags, params)
+    results = [
+        EpisodeResult(bag=str(bag), name=bag.name, status="failed", reason=reason)
+        for bag, reason in refused.items()
+    ]
+    todo = [bag for bag in bags if Path(bag).resolve() not in refused]
+    bar = tqdm(total=len(bags), desc="episodes", unit="ep", disable=not show, file=sys.stderr)
+    bar.update(len(results))
+    if args.jobs == 1 or len(todo) <= 1:
+        for bag in todo:
+            results.append(
+                convert_episode(
+                    str(bag), str(args.out), params, calibration, overwrite=args.overwrite, progress=show
+                )
+            )
+            bar.update()
+    else:
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(
+            max_workers=args.jobs,
+            mp_context=context,
+            initializer=die_with_parent,
+            initargs=(os.getpid(),),
+        ) as pool:
+            futures = {
+                pool.submit(
+                    convert_episode, str(bag), str(args.out), params, calibration, overwrite=args.overwrite
+                ): Path(bag)
+                for bag in todo
+            }
+            for future in concurrent.futures.as_completed(futures):
+                try:
+                    results.append(future.result())
+                except Exception as error:  # a dead worker is a failed episode, not a traceback
+                    results.append(_worker_failed(futures[future], error))
+                bar.update()
+    bar.close()
+    return results

@@ -10,7 +10,10 @@
 episode) with the paper's four dataset variants (:mod:`enavi_sync.dataset`: 80/10/10 by episode,
 seeded, per path and lighting; test episodes never trained on in any split; low-light test
 episodes for the zero-shot study; other maps for generalization) and prints each split's sizes.
-``stats`` reads only attributes and the small per-frame datasets. ``preview`` draws, for evenly
+``stats`` reads only attributes and the small per-frame datasets; it and ``split`` skip files that
+are no complete episode (being written) and refuse damaged ones (a dataset missing, datasets of
+different lengths), naming the file. ``preview`` checks that ``--out`` can be written before it
+reads anything, and draws, for evenly
 spaced frames of one episode, the RGB frame, the event histogram over a grey copy of it (ON red,
 OFF blue) and, below, the action labels over the whole episode with the shown frames marked.
 With ``--out`` ending in ``.mp4`` it writes a video instead (MPEG-4 part 2, OpenCV's ``mp4v``,
@@ -23,7 +26,9 @@ the episode's own frame rate unless ``--fps`` says otherwise.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
+import os
 import sys
 from collections import Counter
 from pathlib import Path
@@ -35,7 +40,7 @@ from matplotlib.figure import Figure
 
 from enavi_sync import dataset
 from enavi_sync import episode_file as ef
-from enavi_sync.cli import EnaviError, atomic_output, command
+from enavi_sync.cli import EnaviError, atomic_output, check_output, command
 
 __all__ = [
     "dataset_stats",
@@ -61,8 +66,14 @@ def _episode_files(folder: Path) -> list[ef.EpisodeHeader]:
 
 
 def _header_or_none(path: Path) -> ef.EpisodeHeader | None:
+    """The header of an episode file; None (said) for one that is no complete episode yet.
+
+    A damaged file (complete, but a dataset gone or cut short) is an error: the dataset is broken.
+    """
     try:
         return ef.read_header(path)
+    except ef.DamagedEpisodeError:
+        raise
     except ef.EpisodeError as error:
         print(f"enavi-dataset: skipping {error}", file=sys.stderr)
         return None
@@ -301,8 +312,7 @@ def write_preview_video(
             writer = cv2.VideoWriter(str(video_path), fourcc, fps, size)
             try:
                 if not writer.isOpened():
-                    msg = f"{out}: OpenCV cannot write MPEG-4 video here (write a .png preview instead)"
-                    raise EnaviError(msg)
+                    _refuse_video(out, video_path)
                 for row in rows:
                     rgb = episode[ef.RGB][row]
                     events = episode[ef.EVENTS][row]
@@ -321,10 +331,67 @@ def write_preview_video(
             finally:
                 writer.release()
             try:
+                _check_video(out, video_path)
                 video_path.rename(temporary)
             finally:
                 video_path.unlink(missing_ok=True)
     return rows
+
+
+_VIDEO_SPACE_MARGIN_BYTES = 1 << 20
+
+
+def _disk_full(folder: Path) -> bool:
+    """Whether ``folder``'s filesystem has (almost) no space left for this user."""
+    stats = os.statvfs(folder)
+    return stats.f_bavail * stats.f_frsize < _VIDEO_SPACE_MARGIN_BYTES
+
+
+def _refuse_video(out: Path, video_path: Path) -> None:
+    video_path.unlink(missing_ok=True)
+    if _disk_full(video_path.parent):
+        raise EnaviError(f"cannot write {out}: {os.strerror(errno.ENOSPC)}")
+    msg = f"{out}: OpenCV cannot write MPEG-4 video here (write a .png preview instead)"
+    raise EnaviError(msg)
+
+
+def _mp4_complete(path: Path) -> bool:
+    """Whether ``path`` is a whole MP4: top-level boxes that tile the file, ``mdat`` and ``moov`` among them.
+
+    The muxer writes ``moov`` (the index) last, so a video whose writes failed part-way has none,
+    or ends inside a box.
+    """
+    size = path.stat().st_size if path.is_file() else 0
+    seen: set[bytes] = set()
+    offset = 0
+    with path.open("rb") as stream:
+        while offset < size:
+            stream.seek(offset)
+            head = stream.read(16)
+            if len(head) < 8:
+                return False
+            box_size, kind = int.from_bytes(head[:4], "big"), head[4:8]
+            if box_size == 1:  # 64-bit size follows
+                if len(head) < 16:
+                    return False
+                box_size = int.from_bytes(head[8:16], "big")
+            elif box_size == 0:  # to the end of the file
+                box_size = size - offset
+            if box_size < 8 or offset + box_size > size:
+                return False
+            seen.add(kind)
+            offset += box_size
+    return {b"mdat", b"moov"} <= seen
+
+
+def _check_video(out: Path, video_path: Path) -> None:
+    """OpenCV's writer does not report failed writes (a full disk): check the file it left."""
+    if _mp4_complete(video_path):
+        return
+    if _disk_full(video_path.parent):
+        raise EnaviError(f"cannot write {out}: {os.strerror(errno.ENOSPC)}")
+    msg = f"{out}: OpenCV left an incomplete MPEG-4 video (write a .png preview instead)"
+    raise EnaviError(msg)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -375,6 +442,8 @@ def main(argv: list[str] | None = None) -> int:
         msg = "--step and --fps must not be negative"
         raise EnaviError(msg)
     suffix = args.out.suffix.lower()
+    if suffix in (".mp4", ".png"):
+        check_output(args.out, overwrite=args.overwrite)  # before reading the episode
     if suffix == ".mp4":
         rows = write_preview_video(
             args.episode,

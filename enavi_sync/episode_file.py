@@ -2,7 +2,9 @@
 
 This module owns every key, dtype and attribute of the format; nothing else in eNavi spells them.
 
-Datasets (N rows, one per synchronized frame; chunked one row per chunk, blosc-lz4 + shuffle):
+Datasets (N rows, one per synchronized frame; ``rgb`` and ``events`` chunked one row per chunk and
+compressed, by default with HDF5's built-in deflate (gzip) filter after byte shuffling, so that
+any HDF5 reader opens them without plugins; :data:`COMPRESSIONS` lists the choices):
 
 =================  ===============  =========  ===================================================
 key                shape            dtype      meaning
@@ -34,17 +36,28 @@ lighting, ...), ``map``, ``path``, ``subject``, ``lighting`` (copied out for qui
 (``"enavi <version>"``), ``created_utc``, and ``complete`` — written last, true only once every
 row is in. A file without ``complete = True`` is not an episode.
 
+Compression (``compression`` of :class:`EpisodeWriter`, the sync parameter of the same name,
+``enavi-convert --compression``): ``deflate`` (default; level :data:`DEFLATE_LEVEL`, chosen by
+measurement: docs/benchmarks-episode-compression.md) or ``blosc-lz4`` (faster to write and read,
+larger, and readable only where the Blosc filter plugin is loaded, e.g. after
+``import hdf5plugin``, which this module does, so eNavi reads both).
+
 Files are written through :class:`EpisodeWriter`, which writes a temporary sibling and renames it
-into place on success (:func:`enavi_sync.cli.atomic_output`); readers open them with
-:func:`open_episode`, which refuses anything that is not a complete episode of a known version.
+into place on success (:func:`enavi_sync.cli.atomic_output`); a write that fails (a full disk)
+leaves nothing. Readers open them with :func:`open_episode` (or :func:`read_header`), which refuse
+anything that is not a complete episode of a known version, and a damaged one
+(:class:`DamagedEpisodeError`: a dataset missing, of the wrong shape or type, or datasets that
+disagree in length), naming the file and what is wrong.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import hashlib
 import json
+import os
 from collections.abc import Iterator, Mapping
 from contextlib import ExitStack
 from pathlib import Path
@@ -62,6 +75,8 @@ __all__ = [
     "ACTION",
     "CLIPPED_BINS",
     "CMD",
+    "COMPRESSIONS",
+    "DEFLATE_LEVEL",
     "EVENTS",
     "EVENT_COUNT",
     "EVENT_COUNT_MAX",
@@ -77,9 +92,11 @@ __all__ = [
     "RGB",
     "T_HOST_NS",
     "WINDOW_US",
+    "DamagedEpisodeError",
     "EpisodeError",
     "EpisodeHeader",
     "EpisodeWriter",
+    "check_datasets",
     "open_episode",
     "params_sha256",
     "read_header",
@@ -128,8 +145,18 @@ _ROW_DTYPES: dict[str, tuple[tuple[int, ...], Any]] = {
 _FLUSH_ROWS = 32  # rows buffered between writes
 
 
+COMPRESSIONS = ("deflate", "blosc-lz4")
+"""How ``rgb`` and ``events`` are compressed: HDF5's own deflate (any reader) or Blosc LZ4 (plugin)."""
+DEFLATE_LEVEL = 4
+"""The deflate level of episode files (docs/benchmarks-episode-compression.md: why this one)."""
+
+
 class EpisodeError(EnaviError):
     """An episode file that is missing, incomplete, of another format, or being written wrongly."""
+
+
+class DamagedEpisodeError(EpisodeError):
+    """A complete episode file whose contents are not what the format says (a dataset gone, ...)."""
 
 
 def params_sha256(params: Mapping[str, Any]) -> str:
@@ -162,8 +189,28 @@ class EpisodeHeader:
     has_ground_truth: bool
 
 
-def _compression() -> dict[str, Any]:
+def _compression(name: str) -> dict[str, Any]:
+    if name == "deflate":
+        return {"compression": "gzip", "compression_opts": DEFLATE_LEVEL, "shuffle": True}
     return dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+
+
+def _discard_unwritten(file: h5py.File) -> None:
+    """Send what HDF5 still has to write to /dev/null: the file is being thrown away.
+
+    After a failed write (a full disk) HDF5 cannot flush the file it closes, and a file it could
+    not close crashes the process when it exits. Pointing the file's descriptor at /dev/null lets
+    the close succeed; the temporary is then removed.
+    """
+    try:
+        descriptor = int(file.id.get_vfd_handle())
+        null = os.open(os.devnull, os.O_RDWR)
+        try:
+            os.dup2(null, descriptor)
+        finally:
+            os.close(null)
+    except (OSError, ValueError, TypeError, RuntimeError):
+        pass  # not the sec2 driver: close as it is
 
 
 class EpisodeWriter:
@@ -187,6 +234,7 @@ class EpisodeWriter:
         overwrite: replace an existing file at ``path``.
         ground_truth: per-row shapes and dtypes of optional ground-truth datasets, e.g.
             ``{"person_xy_m": ((2,), np.float32)}``.
+        compression: one of :data:`COMPRESSIONS` (default ``deflate``: no plugin needed to read).
     """
 
     def __init__(
@@ -198,10 +246,15 @@ class EpisodeWriter:
         attrs: Mapping[str, Any],
         overwrite: bool = False,
         ground_truth: Mapping[str, tuple[tuple[int, ...], Any]] | None = None,
+        compression: str = "deflate",
     ) -> None:
         if height <= 0 or width <= 0:
             msg = f"output size {width}x{height} is not positive"
             raise EpisodeError(msg)
+        if compression not in COMPRESSIONS:
+            msg = f"compression {compression!r}: one of {', '.join(COMPRESSIONS)}"
+            raise EpisodeError(msg)
+        self.compression = compression
         self.path = Path(path)
         self.height = height
         self.width = width
@@ -221,30 +274,34 @@ class EpisodeWriter:
             msg = f"{self.path} exists already (use --overwrite to replace it)"
             raise EpisodeError(msg)
         temporary = self._stack.enter_context(atomic_output(self.path, overwrite=self._overwrite))
-        self._file = h5py.File(temporary, "w")
+        try:
+            self._file = h5py.File(temporary, "w")
+            self._create_datasets(self._file)
+        except BaseException as error:
+            self._abandon(error)
+            raise
+        return self
+
+    def _create_datasets(self, file: h5py.File) -> None:
         shapes: dict[str, tuple[tuple[int, ...], Any]] = {
             RGB: ((self.height, self.width, 3), np.uint8),
             EVENTS: ((self.height, self.width, 2), np.uint16),
             **_ROW_DTYPES,
         }
         for key, (row_shape, dtype) in shapes.items():
-            self._datasets[key] = self._create(
-                self._file, key, row_shape, dtype, compress=len(row_shape) >= 2
-            )
+            self._datasets[key] = self._create(file, key, row_shape, dtype, compress=len(row_shape) >= 2)
         if self._ground_truth:
-            group = self._file.create_group(GROUND_TRUTH)
+            group = file.create_group(GROUND_TRUTH)
             for key, (row_shape, dtype) in self._ground_truth.items():
                 self._datasets[f"{GROUND_TRUTH}/{key}"] = self._create(
                     group, key, row_shape, dtype, compress=False
                 )
         self._buffer = {key: [] for key in self._datasets}
-        return self
 
-    @staticmethod
     def _create(
-        parent: h5py.Group, key: str, row_shape: tuple[int, ...], dtype: Any, *, compress: bool
+        self, parent: h5py.Group, key: str, row_shape: tuple[int, ...], dtype: Any, *, compress: bool
     ) -> h5py.Dataset:
-        options = _compression() if compress else {}
+        options = _compression(self.compression) if compress else {}
         return parent.create_dataset(
             key,
             shape=(0, *row_shape),
@@ -335,16 +392,42 @@ class EpisodeWriter:
         exc: BaseException | None,
         traceback: TracebackType | None,
     ) -> None:
-        """Write the attributes, mark the file complete and rename it into place (on success)."""
+        """Write the attributes, mark the file complete and rename it into place (on success).
+
+        On an exception, or when the last writes fail (a full disk), the temporary is removed and
+        the error propagates (as an :class:`EnaviError` naming the file where the disk is at fault).
+        """
         assert self._file is not None
+        if exc is not None:
+            self._abandon(exc)
+            return
         try:
-            if exc_type is None:
-                self._flush()
-                self._write_attrs(self._file)
-        finally:
-            self._file.close()
-            self._file = None
-        self._stack.__exit__(exc_type, exc, traceback)
+            self._flush()
+            self._write_attrs(self._file)
+            self._file.flush()  # a full disk shows here, not in close()
+        except BaseException as error:
+            self._abandon(error)
+            raise
+        file, self._file = self._file, None
+        try:
+            file.close()
+        except BaseException as error:
+            self._abandon(error)
+            raise
+        self._stack.__exit__(None, None, None)
+
+    def _abandon(self, error: BaseException) -> None:
+        """Close the file discarding unwritten data and remove the temporary (after ``error``).
+
+        Raises the :class:`EnaviError` that :func:`~enavi_sync.cli.atomic_output` makes of a full
+        disk; otherwise returns, and the caller lets ``error`` propagate.
+        """
+        file, self._file = self._file, None
+        if file is not None and file.id.valid:
+            _discard_unwritten(file)
+            with contextlib.suppress(OSError, RuntimeError, ValueError):
+                file.close()  # what it could not write is thrown away with the file
+        self._stack.__exit__(type(error), error, error.__traceback__)
 
     def _write_attrs(self, file: h5py.File) -> None:
         attrs = self._attrs
@@ -394,17 +477,89 @@ def _open(path: Path) -> h5py.File:
         raise EpisodeError(msg) from error
     try:
         _check_format(file, path)
+        check_datasets(file, path)
     except EpisodeError:
         file.close()
         raise
     return file
 
 
-def read_header(path: Path | str) -> EpisodeHeader:
-    """Read an episode's attributes (cheap: no rows are read)."""
-    path = Path(path)
-    with _open(path) as file:
-        attrs = file.attrs
+def _damaged(path: Path, what: str) -> DamagedEpisodeError:
+    return DamagedEpisodeError(f"{path}: damaged episode file: {what}")
+
+
+def check_datasets(file: h5py.File, path: Path) -> int:
+    """Check that an open episode file holds every dataset of the format, all of one length.
+
+    The one check every reader relies on (training, evaluation, previews, statistics): each
+    dataset of the table in the module docstring exists with its row shape and dtype (``rgb``
+    and ``events`` at the ``height`` x ``width`` the attributes give), and every dataset,
+    ground truth included, has the same number of rows. Reads only metadata.
+
+    Returns:
+        The number of rows.
+
+    Raises:
+        DamagedEpisodeError: naming the file and what is wrong, e.g.
+            ``"ep.h5: damaged episode file: no 'action' dataset"``.
+    """
+    try:
+        height, width = int(file.attrs["height"]), int(file.attrs["width"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise _damaged(path, f"no usable output size attributes ({error})") from None
+    expected: dict[str, tuple[tuple[int, ...], Any]] = {
+        RGB: ((height, width, 3), np.uint8),
+        EVENTS: ((height, width, 2), np.uint16),
+        **_ROW_DTYPES,
+    }
+    lengths: dict[str, int] = {}
+    for key, (row_shape, dtype) in expected.items():
+        dataset = file.get(key)
+        if not isinstance(dataset, h5py.Dataset):
+            raise _damaged(path, f"no {key!r} dataset")
+        if dataset.shape[1:] != row_shape or dataset.ndim != 1 + len(row_shape):
+            raise _damaged(
+                path, f"{key!r} has rows of shape {dataset.shape[1:]}, the format's are {row_shape}"
+            )
+        if dataset.dtype != np.dtype(dtype):
+            raise _damaged(path, f"{key!r} is {dataset.dtype}, the format's is {np.dtype(dtype)}")
+        lengths[key] = int(dataset.shape[0])
+    group = file.get(GROUND_TRUTH)
+    if isinstance(group, h5py.Group):
+        for key, dataset in group.items():
+            if isinstance(dataset, h5py.Dataset) and dataset.ndim >= 1:
+                lengths[f"{GROUND_TRUTH}/{key}"] = int(dataset.shape[0])
+    rows = lengths[RGB]
+    disagree = {key: length for key, length in lengths.items() if length != rows}
+    if disagree:
+        listed = ", ".join(f"{key} {length} rows" for key, length in disagree.items())
+        raise _damaged(path, f"its datasets disagree in length ({listed}; rgb and the others {rows} rows)")
+    return rows
+
+
+_HEADER_ATTRS = (
+    "episode",
+    "map",
+    "path",
+    "subject",
+    "lighting",
+    "sync_mode",
+    "rgb_calibrated",
+    "homography",
+    "metadata",
+    "sync_params",
+    "sync_params_sha256",
+    "repairs",
+    "source_bag",
+)
+
+
+def _header(file: h5py.File, path: Path) -> EpisodeHeader:
+    attrs = file.attrs
+    missing = [key for key in _HEADER_ATTRS if key not in attrs]
+    if missing:
+        raise _damaged(path, f"no {', '.join(map(repr, missing))} attribute")
+    try:
         return EpisodeHeader(
             path=path,
             episode=str(attrs["episode"]),
@@ -417,7 +572,7 @@ def read_header(path: Path | str) -> EpisodeHeader:
             lighting=str(attrs["lighting"]),
             sync_mode=str(attrs["sync_mode"]),
             rgb_calibrated=bool(attrs["rgb_calibrated"]),
-            homography=np.asarray(attrs["homography"], dtype=np.float64),
+            homography=np.asarray(attrs["homography"], dtype=np.float64).reshape(3, 3),
             metadata=json.loads(attrs["metadata"]),
             sync_params=json.loads(attrs["sync_params"]),
             sync_params_sha256=str(attrs["sync_params_sha256"]),
@@ -425,20 +580,39 @@ def read_header(path: Path | str) -> EpisodeHeader:
             source_bag=str(attrs["source_bag"]),
             has_ground_truth=GROUND_TRUTH in file,
         )
+    except (TypeError, ValueError) as error:  # json.JSONDecodeError is a ValueError
+        raise _damaged(path, f"unreadable attributes ({error})") from None
+
+
+def read_header(path: Path | str) -> EpisodeHeader:
+    """Read an episode's attributes (cheap: no rows are read); the file is checked as a whole.
+
+    Raises:
+        EpisodeError: a missing, foreign, incomplete or newer file; :class:`DamagedEpisodeError`
+            for a damaged one (:func:`check_datasets`).
+    """
+    path = Path(path)
+    with _open(path) as file:
+        return _header(file, path)
 
 
 class open_episode:  # noqa: N801 - used like open()
     """Open a complete episode file for reading: ``with open_episode(p) as ep: ep[RGB][i]``.
 
     Indexing by key gives the h5py dataset (rows are read lazily); :attr:`header` gives the
-    attributes. Raises :class:`EpisodeError` for a missing, foreign, incomplete or newer file.
+    attributes. Raises :class:`EpisodeError` for a missing, foreign, incomplete or newer file,
+    :class:`DamagedEpisodeError` for a damaged one (:func:`check_datasets`).
     Open it inside each DataLoader worker, not before the workers fork.
     """
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self.header = read_header(self.path)
         self._file: h5py.File | None = _open(self.path)
+        try:
+            self.header = _header(self._file, self.path)
+        except EpisodeError:
+            self.close()
+            raise
 
     def __getitem__(self, key: str) -> h5py.Dataset:
         """The dataset ``key`` (e.g. ``RGB``; ``"ground_truth/person_xy_m"`` for ground truth)."""

@@ -123,8 +123,14 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
 
 
 def _open_reader(path: Path) -> Any:
-    reader = AnyReader([path], default_typestore=typestore())
+    if not path.exists():
+        msg = f"{path}: no such file or folder"
+        raise SyncError(msg)
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        msg = f"{path}: not a rosbag2 folder (no metadata.yaml)"
+        raise SyncError(msg)
     try:
+        reader = AnyReader([path], default_typestore=typestore())
         reader.open()
     except (AnyReaderError, OSError, ValueError, KeyError) as error:
         msg = f"{path}: unreadable bag ({str(error).splitlines()[0] if str(error) else type(error).__name__})"

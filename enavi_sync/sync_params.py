@@ -3,8 +3,8 @@
 ``enavi-convert`` and ``enavi-sync-node`` read the same file (the ROS parameter-file shape,
 ``/**: ros__parameters: {...}``), so a dataset and the robot's live observations are made with the
 same settings. Only the keys that change the synchronized output are hashed into an episode's
-``sync_params_sha256`` (:meth:`SyncParams.output_params`); topic names and the node's buffering
-and timing keys are not.
+``sync_params_sha256`` (:meth:`SyncParams.output_params`); topic names, the episode files'
+compression and the node's buffering and timing keys are not.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ class SyncError(EnaviError):
 WINDOW_MODES = ("between_triggers", "fixed_duration")
 TRIGGER_EDGES = ("rising", "falling")
 CORRUPT_PACKET_POLICIES = ("fail", "skip")
+COMPRESSIONS = ("deflate", "blosc-lz4")  # enavi_sync.episode_file.COMPRESSIONS (no h5py import here)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +76,9 @@ class SyncParams:
         corrupt_packets: ``fail`` (the episode fails with the packet named) or ``skip`` (counted).
         max_repaired_fraction: an episode whose dropped/duplicate/interpolated/host-time frames
             exceed this fraction of its frames fails instead of passing as a dataset episode.
+        compression: how enavi-convert compresses the episode files' images: ``deflate`` (any HDF5
+            reader opens them) or ``blosc-lz4`` (faster, larger, needs the Blosc plugin to read);
+            the node ignores it.
         events_topic: EventPacket topic (the episode sidecar's topics win offline).
         image_topic: sensor_msgs/Image topic.
         odom_topic: nav_msgs/Odometry topic.
@@ -101,6 +105,7 @@ class SyncParams:
     command_hold_s: float = 0.6
     corrupt_packets: str = "fail"
     max_repaired_fraction: float = 0.5
+    compression: str = "deflate"
     events_topic: str = "/event_camera/events"
     image_topic: str = "/image_raw"
     odom_topic: str = "/odom"
@@ -137,6 +142,7 @@ class SyncParams:
             "window_mode": WINDOW_MODES,
             "trigger_edge": TRIGGER_EDGES,
             "corrupt_packets": CORRUPT_PACKET_POLICIES,
+            "compression": COMPRESSIONS,
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -181,9 +187,10 @@ class SyncParams:
 OUTPUT_KEYS = tuple(
     field.name
     for field in dataclasses.fields(SyncParams)
-    if not field.name.endswith("_topic") and field.name not in ("max_repaired_fraction", "corrupt_packets")
+    if not field.name.endswith("_topic")
+    and field.name not in ("max_repaired_fraction", "corrupt_packets", "compression")
 )
-"""Keys of :class:`SyncParams` that change the synchronized rows (topics and policies do not)."""
+"""Keys of :class:`SyncParams` that change the synchronized rows (topics, policies, compression do not)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,6 +31,8 @@
     # bad input
     corrupt_packets: fail
     max_repaired_fraction: 0.5
+    # episode files (enavi-convert only): deflate = any HDF5 reader; blosc-lz4 = faster, larger, needs the plugin
+    compression: deflate
     # topics
     events_topic: /event_camera/events
     image_topic: /image_raw
