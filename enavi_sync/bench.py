@@ -7,6 +7,7 @@
     enavi-bench policy [options]    # policy training and inference (enavi_policy.bench)
     enavi-bench recorder [options]  # recording the robot's full-rate streams (enavi_recorder.bench)
     enavi-bench sim    [options]    # synthetic world speed, sim-s per wall-s (enavi_sim.bench)
+    enavi-bench compression [options]  # episode-file compression (enavi_policy.bench_compression)
 
 Each subcommand lives in its own module, imported only when asked for, with a
 ``main(argv: list[str] | None = None) -> int`` that parses the remaining arguments itself
@@ -32,6 +33,10 @@ SUBCOMMANDS: Final = {
     "policy": ("enavi_policy.bench", "policy training throughput and inference latency"),
     "recorder": ("enavi_recorder.bench", "recording the robot's full-rate streams: messages lost, CPU"),
     "sim": ("enavi_sim.bench", "synthetic world speed: simulated seconds per wall second"),
+    "compression": (
+        "enavi_policy.bench_compression",
+        "episode-file compression: conversion speed, size and training read speed",
+    ),
 }
 """Subcommand -> (module with ``main(argv)``, one-line description)."""
 

@@ -147,7 +147,7 @@ _FLUSH_ROWS = 32  # rows buffered between writes
 
 COMPRESSIONS = ("deflate", "blosc-lz4")
 """How ``rgb`` and ``events`` are compressed: HDF5's own deflate (any reader) or Blosc LZ4 (plugin)."""
-DEFLATE_LEVEL = 4
+DEFLATE_LEVEL = 1
 """The deflate level of episode files (docs/benchmarks-episode-compression.md: why this one)."""
 
 
@@ -189,10 +189,10 @@ class EpisodeHeader:
     has_ground_truth: bool
 
 
-def _compression(name: str) -> dict[str, Any]:
+def _compression(name: str, level: int | None) -> dict[str, Any]:
     if name == "deflate":
-        return {"compression": "gzip", "compression_opts": DEFLATE_LEVEL, "shuffle": True}
-    return dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+        return {"compression": "gzip", "compression_opts": level or DEFLATE_LEVEL, "shuffle": True}
+    return dict(hdf5plugin.Blosc(cname="lz4", clevel=level or 5, shuffle=hdf5plugin.Blosc.SHUFFLE))
 
 
 def _discard_unwritten(file: h5py.File) -> None:
@@ -235,6 +235,8 @@ class EpisodeWriter:
         ground_truth: per-row shapes and dtypes of optional ground-truth datasets, e.g.
             ``{"person_xy_m": ((2,), np.float32)}``.
         compression: one of :data:`COMPRESSIONS` (default ``deflate``: no plugin needed to read).
+        compression_level: 1..9; ``None``: :data:`DEFLATE_LEVEL` for deflate, 5 for Blosc
+            (other levels are for measuring, ``enavi-bench compression``).
     """
 
     def __init__(
@@ -247,6 +249,7 @@ class EpisodeWriter:
         overwrite: bool = False,
         ground_truth: Mapping[str, tuple[tuple[int, ...], Any]] | None = None,
         compression: str = "deflate",
+        compression_level: int | None = None,
     ) -> None:
         if height <= 0 or width <= 0:
             msg = f"output size {width}x{height} is not positive"
@@ -254,7 +257,11 @@ class EpisodeWriter:
         if compression not in COMPRESSIONS:
             msg = f"compression {compression!r}: one of {', '.join(COMPRESSIONS)}"
             raise EpisodeError(msg)
+        if compression_level is not None and not 1 <= compression_level <= 9:
+            msg = f"compression level {compression_level}: 1..9"
+            raise EpisodeError(msg)
         self.compression = compression
+        self.compression_level = compression_level
         self.path = Path(path)
         self.height = height
         self.width = width
@@ -301,7 +308,7 @@ class EpisodeWriter:
     def _create(
         self, parent: h5py.Group, key: str, row_shape: tuple[int, ...], dtype: Any, *, compress: bool
     ) -> h5py.Dataset:
-        options = _compression(self.compression) if compress else {}
+        options = _compression(self.compression, self.compression_level) if compress else {}
         return parent.create_dataset(
             key,
             shape=(0, *row_shape),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -96,3 +97,26 @@ def test_sync_benchmark_plays_a_stalled_stream_to_the_node_and_reports_it() -> N
     )
     assert published <= taken_images <= sent
     assert float(rows["player lateness p99 / max"].split(" / ")[1].split()[0]) >= 250  # the stall
+
+
+@pytest.mark.slow
+def test_compression_benchmark_prints_both_tables(tmp_path: Path) -> None:
+    from enavi_sync.episode_file import DEFLATE_LEVEL
+    from enavi_sync.synthetic import EpisodeSpec, write_episode
+
+    write_episode(tmp_path / "bags", EpisodeSpec(name="short", duration_s=0.5))
+    argv = ["--sim-bags", str(tmp_path / "bags"), "--work", str(tmp_path / "work"), "--levels", "1,9"]
+    done = _run_bench("compression", *argv, "--repeat", "1", "--batch-size", "4", "--num-workers", "0")
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("Machine: ") and "load average" in lines[0]
+    cells = [[cell.strip() for cell in line.split("|")[1:-1]] for line in lines if line.startswith("| ")]
+    options = [row for row in cells if len(row) == 8 and row[0] != "compression"]  # the two options
+    assert [(row[0], row[1], row[2]) for row in options] == [
+        ("deflate", str(DEFLATE_LEVEL), "1"),
+        ("blosc-lz4", "5", "1"),
+    ]
+    levels = [row for row in cells if len(row) == 6 and row[0] == "deflate"]  # the level sweep
+    assert [row[1] for row in levels] == ["1", "9"]
+    small, large = (float(row[3]) for row in levels)
+    assert large <= small  # level 9 never makes a larger file than level 1

@@ -403,6 +403,17 @@ def test_calibrate_refuses_an_empty_folder_and_nonpositive_views(
     assert not (tmp_path / "h.yaml").exists()
 
 
+def test_convert_refuses_nonpositive_jobs(
+    bags: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for jobs in ("0", "-2"):
+        with pytest.raises(SystemExit) as stopped:
+            convert_main([str(bags / "ep0"), "--out", str(tmp_path / "out"), "--jobs", jobs])
+        assert stopped.value.code == 2
+        assert "argument --jobs" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 # --- episode files any HDF5 reader opens ---------------------------------------------------------
 
 _PLAIN_READER = """
