@@ -68,7 +68,7 @@ PROCESS_STARTED_S = time.time()
 of ours (see :func:`remove_stale_partials`)."""
 
 _PARTIAL_MARK = ".partial-"
-_PARTIAL_NAME = re.compile(r"^\..+\.partial-[0-9a-f]{8}$")
+_PARTIAL_NAME = re.compile(r"^\..+\.partial-[0-9a-f]{8}(\.[0-9a-z]{1,5})?$")  # (+ a writer's suffix)
 
 # System errors that say where a command writes is unusable, not that eNavi has a bug.
 _WRITE_ERRNOS = frozenset(
@@ -85,8 +85,8 @@ _WRITE_ERRNOS = frozenset(
 )
 _CREATE_ERRNOS = frozenset({errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR})
 # How libraries that do their own I/O quote the system error: HDF5 ("errno = 28"), Rust's
-# std::io as safetensors prints it ("os error 28", "code: 28"), Python's own ("[Errno 28]").
-_ERRNO_IN_TEXT = re.compile(r"(?:errno = |os error |code: |\[Errno )(\d+)")
+# std::io as safetensors prints it ("os error 28", "Os { code: 28"), Python's own ("[Errno 28]").
+_ERRNO_IN_TEXT = re.compile(r"(?:errno = |os error |Os \{ code: |\[Errno )(\d+)")
 
 _ACTIVE_TEMPORARIES: set[Path] = set()
 
@@ -255,7 +255,8 @@ def remove_empty_folder(folder: Path | str) -> bool:
 def remove_stale_partials(folder: Path | str, name_glob: str = "*") -> list[Path]:
     """Remove the temporaries of :func:`atomic_output` that a killed run left in ``folder``.
 
-    Only hidden ``.<name>.partial-<8 hex>`` entries (files or folders) whose ``<name>`` matches
+    Only hidden ``.<name>.partial-<8 hex>`` entries (files or folders; a writer may have added a
+    suffix such as ``.mp4``) whose ``<name>`` matches
     ``name_glob`` and that were last modified before this process started: a writer running
     now keeps its temporary fresh, and anything else in the folder is never touched.
 
@@ -353,7 +354,8 @@ def die_with_parent(parent_pid: int) -> None:
     For ``ProcessPoolExecutor(initializer=die_with_parent, initargs=(os.getpid(),))``. On Linux
     the kernel sends SIGTERM at the parent's death (``prctl(PR_SET_PDEATHSIG)``); the handler
     removes the temporaries this process is writing (:func:`atomic_output`) and exits at once.
-    Elsewhere nothing is armed. A parent that is already gone ends the worker here.
+    Elsewhere only the SIGTERM handler is installed. A parent that is already gone ends the worker
+    here.
     """
     signal.signal(signal.SIGTERM, _end_worker)
     if sys.platform.startswith("linux"):

@@ -259,7 +259,8 @@ class _Conversion:
             result.repairs = sync.repairs()
             writer.set_repairs(result.repairs)
             writer.set_attrs(sync_mode=sync.sync_mode, homography=sync.homography)
-            result.frames = writer.rows
+            rows = writer.rows
+        result.frames = rows  # only once the file is in place: a failed episode wrote none
         result.warnings.extend(sync.warnings)
         result.duration_s = (self.last_end_us - (self.first_end_us or self.last_end_us)) / 1e6
         result.status = "converted"
