@@ -8,6 +8,7 @@
     enavi-bench recorder [options]  # recording the robot's full-rate streams (benchmarks.recorder)
     enavi-bench sim    [options]    # synthetic world speed, sim-s per wall-s (benchmarks.sim)
     enavi-bench policy-node [options]  # observation -> Twist latency of the node (benchmarks.policy_node)
+    enavi-bench compression [options]  # episode-file compression (benchmarks.compression)
 
 Each subcommand lives in its own module, imported only when asked for, with a
 ``main(argv: list[str] | None = None) -> int`` that parses the remaining arguments itself
@@ -34,6 +35,10 @@ SUBCOMMANDS: Final = {
     "recorder": ("benchmarks.recorder", "recording the robot's full-rate streams: messages lost, CPU"),
     "sim": ("benchmarks.sim", "synthetic world speed: simulated seconds per wall second"),
     "policy-node": ("benchmarks.policy_node", "enavi-policy-node's observation -> Twist latency"),
+    "compression": (
+        "benchmarks.compression",
+        "episode-file compression: conversion speed, size and training read speed",
+    ),
 }
 """Subcommand -> (module with ``main(argv)``, one-line description)."""
 
