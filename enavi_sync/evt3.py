@@ -96,6 +96,9 @@ WORD_TYPE_NAMES: Final[Mapping[int, str]] = {
 }
 """EVT 3.0 word type codes (bits 15..12) and their names; other codes are unknown."""
 
+MAX_SENSOR_SIZE: Final = 2048
+"""Largest sensor width or height EVT 3.0 can address (11-bit x and y)."""
+
 _WORD_DTYPE: Final = np.dtype("<u2")
 _UNKNOWN_TYPES: Final = tuple(code for code in range(16) if code not in WORD_TYPE_NAMES)
 _TRIGGER_START_ROWS: Final = 64
@@ -103,6 +106,27 @@ _TRIGGER_START_ROWS: Final = 64
 
 class Evt3Error(EnaviError):
     """Events or options the EVT 3.0 encoder cannot write, with the reason."""
+
+
+def _whole_number(name: str, value: Any) -> int:
+    """``value`` as an int if it is an integer (Python or NumPy, not bool); else TypeError.
+
+    ``int()`` would turn 1.5 into 1 and ``"640"`` into 640: a size given as a float or a string
+    is a caller's mistake, said here rather than decoded with.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        msg = f"{name} must be an integer, not {type(value).__name__} {value!r}"
+        raise TypeError(msg)
+    return int(value)
+
+
+def _sensor_size(width: Any, height: Any) -> tuple[int, int]:
+    """Checked (width, height) of a sensor EVT 3.0 can address: TypeError or ValueError."""
+    checked = (_whole_number("width", width), _whole_number("height", height))
+    if not all(0 < side <= MAX_SENSOR_SIZE for side in checked):
+        msg = f"sensor size {width}x{height} outside 1..{MAX_SENSOR_SIZE} (EVT 3.0 has 11-bit addresses)"
+        raise ValueError(msg)
+    return checked
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,13 +211,11 @@ class PixelMap:
         row_of_y: npt.ArrayLike | None = None,
         lut: npt.ArrayLike | None = None,
     ) -> None:
-        self.sensor_width: Final = int(sensor_width)
-        self.sensor_height: Final = int(sensor_height)
-        self.out_width: Final = int(out_width)
-        self.out_height: Final = int(out_height)
-        if not (0 < self.sensor_width <= 2048 and 0 < self.sensor_height <= 2048):
-            msg = f"sensor size {sensor_width}x{sensor_height} outside 1..2048"
-            raise ValueError(msg)
+        sizes = _sensor_size(sensor_width, sensor_height)
+        self.sensor_width: Final = sizes[0]
+        self.sensor_height: Final = sizes[1]
+        self.out_width: Final = _whole_number("out_width", out_width)
+        self.out_height: Final = _whole_number("out_height", out_height)
         if self.out_width <= 0 or self.out_height <= 0:
             msg = f"output size {out_width}x{out_height} must be positive"
             raise ValueError(msg)
@@ -375,14 +397,16 @@ class Evt3Decoder:
     Args:
         width: sensor width in pixels (1280 for the EVK4); events with x >= width are dropped.
         height: sensor height in pixels (720 for the EVK4); events with y >= height are dropped.
+
+    Raises:
+        TypeError: a size that is not an integer (a float, a string, a bool).
+        ValueError: a size outside 1..2048.
     """
 
     def __init__(self, width: int, height: int) -> None:
-        if not (0 < int(width) <= 2048 and 0 < int(height) <= 2048):
-            msg = f"sensor size {width}x{height} outside 1..2048 (EVT 3.0 has 11-bit addresses)"
-            raise ValueError(msg)
-        self.width: Final = int(width)
-        self.height: Final = int(height)
+        sizes = _sensor_size(width, height)
+        self.width: Final = sizes[0]
+        self.height: Final = sizes[1]
         self._rows = _dec.row_table(self.width, self.height)
         self.reset()
 
@@ -614,13 +638,22 @@ class Evt3Decoder:
                 uint32, shape (out_height, out_width, 2) with channel 0 ON and 1 OFF, or
                 (2, out_height, out_width), ON first. Added to, never cleared.
             pixel_map: where sensor pixels go; its sensor size must be this decoder's.
-            end_t_us: the window's last microsecond (inclusive), or None.
+            end_t_us: the window's last microsecond (inclusive), or None; an integer. The
+                sensor clock is int64 µs: an end beyond ``2**63 - 1`` is never reached (the call
+                decodes all input, as with None), and every end below 0 (down to any negative
+                number) ends the window before the stream's first time.
             end_at_edge: ``"rising"``, ``"falling"``, ``"any"`` or None.
             data: the next piece of the stream, queued first as by :meth:`push`.
 
         Returns:
             What the call did (:class:`WindowResult`).
+
+        Raises:
+            TypeError: ``end_t_us`` is not an integer.
+            ValueError: ``end_at_edge`` is not one of its values, or the pixel map is for another
+                sensor size.
         """
+        limit = _dec.NO_LIMIT if end_t_us is None else _window_limit(end_t_us)
         if data is not None:
             self.push(data)
         edge_mode = _EDGE_MODES.get(end_at_edge, _BAD_EDGE_MODE)
@@ -634,7 +667,6 @@ class Evt3Decoder:
             )
             raise ValueError(msg)
         flat, stride_row, stride_column, on_offset, off_offset = _histogram_layout(histogram, pixel_map)
-        limit = _dec.NO_LIMIT if end_t_us is None else int(end_t_us)
         earlier_edge_end = self._state.item(_dec.S_LIMIT)  # an edge met by an earlier call
         n_trig, counted, closing, complete = self._run_window(
             (flat, _HISTOGRAM_MAX[histogram.dtype]),
@@ -694,6 +726,13 @@ class Evt3Decoder:
 
 
 _NO_WORDS: Final = np.empty(0, dtype=np.uint16)
+_INT64_MIN: Final = int(np.iinfo(np.int64).min)
+
+
+def _window_limit(end_t_us: Any) -> int:
+    """A window end as the kernels take it: an int64, clamped (sensor time is in 0..2**63-1)."""
+    end = _whole_number("end_t_us", end_t_us)
+    return max(_INT64_MIN, min(end, _dec.NO_LIMIT))
 
 
 _SLICE_WORDS: Final = 1 << 22  # words decoded per kernel call into arrays (64 MB of output room)

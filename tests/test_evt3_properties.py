@@ -582,3 +582,58 @@ def test_bad_histograms_and_maps_are_refused() -> None:
         PixelMap.from_lut(np.full((4, 4), 99), 3, 3)
     with pytest.raises(TypeError, match="uint8 or uint16"):
         decoder.feed(np.zeros(4, np.float64))
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "error", "text"),
+    [
+        (1.5, 2, TypeError, "width must be an integer, not float 1.5"),
+        ("640", "360", TypeError, "width must be an integer, not str '640'"),
+        (640, 360.0, TypeError, "height must be an integer, not float 360.0"),
+        (True, 2, TypeError, "width must be an integer, not bool True"),
+        (0, 2, ValueError, r"sensor size 0x2 outside 1\.\.2048"),
+        (4294967295, 4294967295, ValueError, r"sensor size 4294967295x4294967295 outside 1\.\.2048"),
+    ],
+)
+def test_sensor_sizes_that_are_not_whole_pixels_are_refused(
+    width: object, height: object, error: type[Exception], text: str
+) -> None:
+    with pytest.raises(error, match=text):
+        Evt3Decoder(width, height)  # type: ignore[arg-type]
+    with pytest.raises(error, match=text):
+        PixelMap(width, height, 2, 2, lut=np.zeros((2, 2), np.int64))  # type: ignore[arg-type]
+
+
+def test_numpy_integer_sizes_are_sizes() -> None:
+    decoder = Evt3Decoder(np.uint32(64), np.int64(48))  # what a message field or an array gives
+    assert (decoder.width, decoder.height) == (64, 48)
+    assert type(decoder.width) is int
+
+
+def test_window_ends_beyond_the_sensor_clock_are_handled_not_overflowed() -> None:
+    # A TIME_HIGH, a TIME_LOW at 5, one event, then the time moves on to 4096 + 9 and one more.
+    words = np.array([0x8000, 0x6005, 0x0002, 0x2803, 0x8001, 0x6009, 0x2804], "<u2").tobytes()
+    pixel_map = PixelMap.binned(16, 16, 16, 16)
+    far = Evt3Decoder(16, 16)
+    result = far.decode_window(np.zeros((16, 16, 2), np.uint16), pixel_map, end_t_us=2**70, data=words)
+    whole = Evt3Decoder(16, 16).decode_window(np.zeros((16, 16, 2), np.uint16), pixel_map, data=words)
+    assert (
+        (result.events, result.complete, result.end_t_us)
+        == (whole.events, whole.complete, None)
+        == (2, False, None)
+    )
+    early = Evt3Decoder(16, 16)
+    before = early.decode_window(np.zeros((16, 16, 2), np.uint16), pixel_map, end_t_us=-(2**70), data=words)
+    at_minus_one = Evt3Decoder(16, 16).decode_window(
+        np.zeros((16, 16, 2), np.uint16), pixel_map, end_t_us=-1, data=words
+    )
+    assert (before.events, before.complete, before.t_us) == (
+        at_minus_one.events,
+        at_minus_one.complete,
+        at_minus_one.t_us,
+    )
+    assert before.events == 0 and before.complete
+    with pytest.raises(TypeError, match="end_t_us must be an integer, not float"):
+        far.decode_window(np.zeros((16, 16, 2), np.uint16), pixel_map, end_t_us=1e30)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="end_t_us must be an integer"):
+        far.decode_window(np.zeros((16, 16, 2), np.uint16), pixel_map, end_t_us="9")  # type: ignore[arg-type]
