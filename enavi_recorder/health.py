@@ -15,6 +15,9 @@ What is checked and why:
   about ``frame_latency_s`` after its edge's packet); an edge left without a frame
   is a dropped frame, a frame without an edge an untriggered (free-running) camera.
 - **EventPacket seq.** The driver numbers packets; a jump is packets lost before the recorder.
+  A jump of more than ``MAX_SEQ_GAP`` packets is not counted as lost packets (a corrupt seq, or
+  another publisher on the topic): it is a seq jump, like a seq that goes back (the driver
+  restarted). Every counter saturates at 2**64 - 1, the status message's uint64.
 - **Per-topic rates and silence.** Streams that never pause on purpose (events, image,
   camera_info, odom) are reported when they go quiet or never start.
 - **The recorder itself.** Writer-queue drops, disk space, a broken episode.
@@ -33,12 +36,25 @@ if TYPE_CHECKING:
     from enavi_recorder.triggers import TriggerEdge
 
 __all__ = [
+    "MAX_SEQ_GAP",
+    "UINT64_MAX",
     "FrameTriggerMatcher",
     "HealthReport",
     "StreamHealth",
     "TopicReport",
     "WarningThrottle",
+    "saturating_add",
 ]
+
+UINT64_MAX = 2**64 - 1
+"""The largest count a status message field (uint64) holds; counters stop there."""
+MAX_SEQ_GAP = 1_000_000
+"""Largest EventPacket seq jump counted as lost packets (over an hour of the EVK4's ~4 ms packets)."""
+
+
+def saturating_add(count: int, increment: int) -> int:
+    """``count + increment``, at most :data:`UINT64_MAX`."""
+    return min(UINT64_MAX, count + increment)
 
 
 class FrameTriggerMatcher:
@@ -251,6 +267,8 @@ class StreamHealth:
         self._last_seq: int | None = None
         self.seq_gaps = 0
         self.seq_restarts = 0
+        self.seq_jumps = 0
+        self.last_seq_jump = (0, 0)
         self.corrupt_packets = 0
         self.last_corrupt_reason = ""
         self.rising = 0
@@ -261,16 +279,16 @@ class StreamHealth:
         self._period_last_rising_us: int | None = None
         self._newest_stamp_ns = 0
         self._first_rising_s: float | None = None
-        self._counts_at_report = (0, 0, 0, 0, 0, 0)  # for "in the last period" warnings
+        self._counts_at_report = (0, 0, 0, 0, 0, 0, 0)  # for "in the last period" warnings
 
     # -- inputs -----------------------------------------------------------------------------
 
     def reset_counts(self, now_s: float) -> None:
         """Start the per-episode counters from zero (rates and stream state carry on)."""
-        self.seq_gaps = self.seq_restarts = self.corrupt_packets = 0
+        self.seq_gaps = self.seq_restarts = self.seq_jumps = self.corrupt_packets = 0
         self.rising = self.falling = self._rising_at_report = 0
         self._matcher.reset_counts()
-        self._counts_at_report = (0, 0, 0, 0, 0, 0)
+        self._counts_at_report = (0, 0, 0, 0, 0, 0, 0)
         self._last_report_s = min(self._last_report_s, now_s)
 
     def set_graph_type(self, key: str, type_name: str, problem: str = "") -> None:
@@ -289,19 +307,27 @@ class StreamHealth:
             topic.first_arrival_s = now_s
 
     def on_event_packet(self, seq: int) -> int:
-        """Check an EventPacket's seq; return how many packets are missing before it."""
+        """Check an EventPacket's seq; return how many packets are missing before it.
+
+        A step forward by more than :data:`MAX_SEQ_GAP` + 1 counts as a seq jump, a step back (or
+        a repeated seq) as a driver restart; neither is counted as missing packets.
+        """
         last, self._last_seq = self._last_seq, seq
         if last is None or seq == last + 1:
             return 0
-        if seq > last + 1:
-            self.seq_gaps += seq - last - 1
+        if last + 1 < seq <= last + 1 + MAX_SEQ_GAP:
+            self.seq_gaps = saturating_add(self.seq_gaps, seq - last - 1)
             return seq - last - 1
-        self.seq_restarts += 1  # seq went back: the driver restarted
+        if seq > last:
+            self.seq_jumps = saturating_add(self.seq_jumps, 1)
+            self.last_seq_jump = (last, seq)
+        else:
+            self.seq_restarts = saturating_add(self.seq_restarts, 1)  # went back: the driver restarted
         return 0
 
     def on_corrupt_packet(self, reason: str) -> None:
-        """An EventPacket that could not be scanned (bad CDR, wrong encoding)."""
-        self.corrupt_packets += 1
+        """An EventPacket that could not be scanned (bad CDR, wrong encoding, impossible size)."""
+        self.corrupt_packets = saturating_add(self.corrupt_packets, 1)
         self.last_corrupt_reason = reason
 
     def on_packet_stamp(self, t_host_ns: int) -> None:
@@ -337,6 +363,7 @@ class StreamHealth:
             "frames_without_trigger": self._matcher.frames_without_trigger,
             "triggers_without_frame": self._matcher.triggers_without_frame,
             "event_packet_seq_gaps": self.seq_gaps,
+            "event_packet_seq_jumps": self.seq_jumps,
             "corrupt_event_packets": self.corrupt_packets,
         }
 
@@ -458,6 +485,7 @@ class StreamHealth:
             self.corrupt_packets,
             sum(dropped.values()),
             self.seq_restarts,
+            self.seq_jumps,
         )
         new = [now - before for now, before in zip(counts, self._counts_at_report, strict=True)]
         self._counts_at_report = counts
@@ -481,6 +509,15 @@ class StreamHealth:
             warnings.append(("queue_full", f"writer queue full: {new[4]} message(s) not recorded ({names})"))
         if new[5]:
             warnings.append(("seq_restart", "EventPacket seq went back: the event camera driver restarted"))
+        if new[6]:
+            before, after = self.last_seq_jump
+            warnings.append(
+                (
+                    "seq_jump",
+                    f"{new[6]} EventPacket seq jump(s) of over {MAX_SEQ_GAP} packets (last: {before} to "
+                    f"{after}): not counted as lost packets (a corrupt seq, or another publisher)",
+                )
+            )
         return warnings
 
     def _trigger_warnings(self, now_s: float, rate_hz: float, period_s: float) -> list[tuple[str, str]]:

@@ -21,6 +21,12 @@ writer thread (:class:`enavi_recorder.writer.EpisodeWriter`) does all disk I/O. 
 are the messages' receive times (rmw ``received_timestamp``), or the node clock under
 ``use_sim_time``.
 
+Hostile input never ends the node (``docs/hostile-input.md``): every message is recorded as
+received; what the scan cannot use is counted (``corrupt_event_packets``, seq gaps and jumps,
+saturating at the status message's uint64), and an error met while handling a message or a timer
+(a bug) is logged (throttled), counted (``internal_errors`` on ``/diagnostics``) and reported in
+``~/status`` while the node goes on.
+
 On SIGINT/SIGTERM the open episode is ended (``interrupted``), the queue is written out, the bag
 closed and the sidecar written. After SIGKILL the bag folder holds every segment flushed before
 (at most ``flush_interval_s`` plus the queue are lost; see :mod:`enavi_recorder.bag`).
@@ -69,7 +75,7 @@ from enavi_recorder.episode import (
     next_episode_name,
 )
 from enavi_recorder.errors import RecorderError
-from enavi_recorder.health import StreamHealth, WarningThrottle
+from enavi_recorder.health import UINT64_MAX, StreamHealth, WarningThrottle
 from enavi_recorder.memory import tune_malloc
 from enavi_recorder.qos import offered_qos, subscription_qos
 from enavi_recorder.triggers import TriggerScanner
@@ -94,6 +100,17 @@ STATUS_QOS = QoSProfile(
 )
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 _DRAIN_BATCH = 64  # messages taken per callback beyond the one the executor delivered
+_MAX_SENSOR_SIZE = 2048  # EVT 3.0 addresses x and y with 11 bits
+
+
+def _shortened(text: str, limit: int = 40) -> str:
+    """``text`` cut to ``limit`` characters for a log line (a hostile field may be megabytes)."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _uint64(count: int) -> int:
+    """A count as a uint64 status field holds it (saturated; never negative)."""
+    return max(0, min(UINT64_MAX, int(count)))
 
 
 def _float_range(low: float, high: float) -> list[FloatingPointRange]:
@@ -277,6 +294,10 @@ class RecorderNode(Node):
         self._rgb_sensor: dict[str, Any] | None = None
         self._joy_buttons: list[int] = []
         self._disk_free_bytes = disk_free_bytes(self._output_folder)
+        self.internal_errors = 0
+        """Errors met while handling a message or a timer (bugs; the node went on)."""
+        self._internal_errors_at_report = 0
+        self._last_internal_error = ""
 
         self._trigger_publisher = self.create_publisher(TriggerEvent, "~/triggers", TRIGGER_QOS)
         self._status_publisher = self.create_publisher(RecorderStatus, "~/status", STATUS_QOS)
@@ -289,8 +310,8 @@ class RecorderNode(Node):
         )
         self.create_service(Trigger, "~/start_episode", self._on_start_service)
         self.create_service(Trigger, "~/stop_episode", self._on_stop_service)
-        self.create_timer(config.discovery_period_s, self._discover)
-        self.create_timer(1.0 / config.status_rate_hz, self._publish_status)
+        self.create_timer(config.discovery_period_s, self._guarded("discovery", self._discover))
+        self.create_timer(1.0 / config.status_rate_hz, self._guarded("status", self._publish_status))
         self._discover()
         self.get_logger().info(
             f"recording to {self._output_folder} ({config.storage}, flush every "
@@ -546,8 +567,26 @@ class RecorderNode(Node):
 
     # -- messages ---------------------------------------------------------------------------
 
+    def _guarded(self, what: str, callback: Any) -> Any:
+        """``callback`` that counts and logs an exception instead of ending the node with it."""
+
+        def run() -> None:
+            try:
+                callback()
+            except Exception as error:  # a node never dies on its input
+                self._internal_error(what, error)
+
+        return run
+
+    def _internal_error(self, what: str, error: Exception) -> None:
+        self.internal_errors += 1
+        self._last_internal_error = f"{what}: {type(error).__name__}: {error}"
+        self.get_logger().error(
+            f"internal error ({self._last_internal_error}); going on", throttle_duration_sec=5.0
+        )
+
     def _on_message(self, key: str, data: bytes, info: dict[str, Any]) -> None:
-        self._handle_message(key, data, info)
+        self._handle_safely(key, data, info)
         # Take what else is waiting on this subscription now: one executor wake-up per burst
         # instead of one per message (the executor's per-callback cost dominates at 1 kHz).
         subscribed = self._subscribed.get(key)
@@ -559,7 +598,13 @@ class RecorderNode(Node):
                 taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
             if taken is None:
                 return
-            self._handle_message(key, taken[0], taken[1])
+            self._handle_safely(key, taken[0], taken[1])
+
+    def _handle_safely(self, key: str, data: bytes, info: dict[str, Any]) -> None:
+        try:
+            self._handle_message(key, data, info)
+        except Exception as error:  # a node never dies on a message
+            self._internal_error(f"a {key} message", error)
 
     def _handle_message(self, key: str, data: bytes, info: dict[str, Any]) -> None:
         now_s = time.monotonic()
@@ -586,12 +631,24 @@ class RecorderNode(Node):
         except CdrError as error:
             self._health.on_corrupt_packet(str(error))
             return
+        restarts = self._health.seq_restarts
         self._health.on_event_packet(packet.seq)
+        if self._health.seq_restarts != restarts:
+            self._scanner.reset()  # seq went back: a new stream, nothing of the old one carries over
         if packet.encoding != "evt3":
-            self._health.on_corrupt_packet(f"encoding {packet.encoding!r}, expected 'evt3'")
+            self._health.on_corrupt_packet(f"encoding {_shortened(packet.encoding)!r}, expected 'evt3'")
             return
         if packet.is_bigendian:
             self._health.on_corrupt_packet("is_bigendian is set; EVT3 words are little-endian")
+            return
+        if not (0 < packet.width <= _MAX_SENSOR_SIZE and 0 < packet.height <= _MAX_SENSOR_SIZE):
+            self._health.on_corrupt_packet(
+                f"sensor size {packet.width}x{packet.height} outside 1..{_MAX_SENSOR_SIZE}"
+            )
+            return
+        if len(packet.events) % 2:
+            # Scanned, its odd byte would shift every later packet's words by one byte.
+            self._health.on_corrupt_packet(f"{len(packet.events)} event bytes: not whole 16-bit EVT3 words")
             return
         if self._event_sensor is None:
             self._event_sensor = {"width": packet.width, "height": packet.height}
@@ -679,6 +736,16 @@ class RecorderNode(Node):
             broken_reason=stats.broken_reason if stats.episode == self._episode_name else "",
             events_topic_recorded=EVENTS in self._specs,
         )
+        new_internal_errors = self.internal_errors - self._internal_errors_at_report
+        self._internal_errors_at_report = self.internal_errors
+        if new_internal_errors:
+            report.warnings.append(
+                (
+                    "internal_error",
+                    f"{new_internal_errors} internal error(s) in the last period "
+                    f"(last: {self._last_internal_error})",
+                )
+            )
         for kind, text in report.warnings:
             if self._throttle.due(kind, now_s):
                 logger.warning(text)
@@ -689,27 +756,27 @@ class RecorderNode(Node):
         status.episode_name = self._episode_name
         status.episode_path = str(self._episode_folder or "")
         status.episode_duration_s = now_s - self._episode_started_s if self._recording else 0.0
-        status.bytes_written = sum(stats.written_bytes.values())
+        status.bytes_written = _uint64(sum(stats.written_bytes.values()))
         status.write_rate_bytes_per_s = report.write_rate_bytes_per_s
-        status.disk_free_bytes = self._disk_free_bytes
+        status.disk_free_bytes = _uint64(self._disk_free_bytes)
         for topic in report.topics:
             entry = TopicStatus()
             entry.name = topic.name
             entry.type = topic.type
-            entry.message_count = topic.message_count
-            entry.bytes_recorded = topic.bytes_recorded
+            entry.message_count = _uint64(topic.message_count)
+            entry.bytes_recorded = _uint64(topic.bytes_recorded)
             entry.rate_hz = topic.rate_hz
             entry.seconds_since_last = topic.seconds_since_last
             entry.healthy = topic.healthy
             status.topics.append(entry)
         status.trigger_rate_hz = report.trigger_rate_hz
         status.expected_trigger_rate_hz = self.config.expected_trigger_rate_hz
-        status.trigger_edges_rising = report.trigger_edges_rising
-        status.trigger_edges_falling = report.trigger_edges_falling
-        status.frames_without_trigger = report.frames_without_trigger
-        status.triggers_without_frame = report.triggers_without_frame
-        status.event_packet_seq_gaps = report.event_packet_seq_gaps
-        status.corrupt_event_packets = report.corrupt_event_packets
+        status.trigger_edges_rising = _uint64(report.trigger_edges_rising)
+        status.trigger_edges_falling = _uint64(report.trigger_edges_falling)
+        status.frames_without_trigger = _uint64(report.frames_without_trigger)
+        status.triggers_without_frame = _uint64(report.triggers_without_frame)
+        status.event_packet_seq_gaps = _uint64(report.event_packet_seq_gaps)
+        status.corrupt_event_packets = _uint64(report.corrupt_event_packets)
         status.healthy = report.healthy
         status.warnings = [text for _, text in report.warnings]
         self._status_publisher.publish(status)
@@ -744,8 +811,11 @@ class RecorderNode(Node):
                 ("frames_without_trigger", status.frames_without_trigger),
                 ("triggers_without_frame", status.triggers_without_frame),
                 ("event_packet_seq_gaps", status.event_packet_seq_gaps),
+                ("event_packet_seq_jumps", self._health.seq_jumps),
+                ("event_packet_seq_restarts", self._health.seq_restarts),
                 ("corrupt_event_packets", status.corrupt_event_packets),
                 ("messages_dropped_queue_full", sum(dropped.values())),
+                ("internal_errors", self.internal_errors),
             )
         ]
         array.status.append(main)

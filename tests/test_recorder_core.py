@@ -18,7 +18,7 @@ from enavi_recorder.cdr import CdrError, parse_event_packet, parse_image_info
 from enavi_recorder.config import EpisodeInfo, RecorderConfig
 from enavi_recorder.episode import SIDECAR_NAME, Sidecar, next_episode_name
 from enavi_recorder.errors import RecorderError
-from enavi_recorder.health import FrameTriggerMatcher, StreamHealth
+from enavi_recorder.health import MAX_SEQ_GAP, UINT64_MAX, FrameTriggerMatcher, StreamHealth
 from enavi_recorder.qos import subscription_qos
 from enavi_recorder.triggers import TriggerEdge
 from enavi_recorder.writer import EpisodeWriter
@@ -230,6 +230,38 @@ def test_matcher_pairs_frames_with_edges_and_counts_drops_and_untriggered_frames
     assert matcher.latency_ns == pytest.approx(latency_ns, abs=2_000_000)
 
 
+@pytest.mark.parametrize(
+    ("latency_ns", "nominal_ns"),
+    [(20_000_000, 25_000_000), (35_000_000, 25_000_000), (50_000_000, 45_000_000)],
+)
+def test_matcher_pairs_frames_with_edges_of_4ms_packets(latency_ns: int, nominal_ns: int) -> None:
+    """metavision_driver's EVK4 packets: about 4 ms each, an edge stamped with its packet's stamp."""
+    packet_ns = 4_000_000
+    matcher = FrameTriggerMatcher(latency_ns=nominal_ns, period_ns=PERIOD_NS)
+    rng = np.random.default_rng(1)
+    edges = [k * PERIOD_NS for k in range(60)]
+    frames = [edge + latency_ns + int(rng.integers(-2_000_000, 2_000_000)) for edge in edges]
+    for dropped in (40, 17, 5):
+        del frames[dropped]
+    frames.append(edges[10] + PERIOD_NS // 2 + latency_ns)  # a frame between two exposures
+    frames.sort()
+    frame_iter = iter(frames)
+    next_frame = next(frame_iter)
+    for packet_end_ns in range(0, edges[-1] + 150_000_000, packet_ns):
+        stamp_ns = packet_end_ns - packet_ns  # the packet's first buffer: up to 4 ms before its edges
+        while next_frame is not None and next_frame <= packet_end_ns:
+            matcher.add_frame(next_frame)
+            next_frame = next(frame_iter, None)
+        for edge in edges:
+            if stamp_ns < edge <= packet_end_ns:
+                matcher.add_edge(stamp_ns)
+        matcher.add_packet(stamp_ns)
+    matcher.expire(edges[-1] + 300_000_000)
+    assert (matcher.triggers_without_frame, matcher.frames_without_trigger, matcher.matched) == (3, 1, 57)
+    # The delay is measured from the packet stamp: up to one packet longer than from the edge.
+    assert latency_ns - 2_000_000 <= matcher.latency_ns <= latency_ns + packet_ns + 2_000_000
+
+
 def test_matcher_judges_streams_that_stop() -> None:
     matcher = FrameTriggerMatcher(latency_ns=20_000_000, period_ns=PERIOD_NS)
     matcher.add_edge(0)
@@ -262,6 +294,34 @@ def test_health_warns_about_missing_triggers_seq_gaps_and_quiet_topics() -> None
     assert kinds["topic:/event_camera/events"] == "/event_camera/events quiet for 1.0 s"
     assert "trigger_missing" not in kinds  # the quiet topic says it
     assert "below min_disk_free_mb=2048" in kinds["disk"]
+
+
+def test_abusive_seq_values_are_jumps_and_restarts_and_no_counter_outgrows_uint64() -> None:
+    """seq alternating between 0 and 2**64 - 1 (issue 15): no lost packets are made up of it."""
+    health = StreamHealth(RecorderConfig(), now_s=0.0)
+    for k in range(1000):
+        health.on_message("events", 100, now_s=k * 0.001)
+        assert health.on_event_packet(seq=0 if k % 2 == 0 else UINT64_MAX) == 0
+    assert health.seq_gaps == 0
+    assert (health.seq_jumps, health.seq_restarts) == (500, 499)
+    assert health.last_seq_jump == (0, UINT64_MAX)
+    report = health.report(
+        now_s=1.0, written_messages={}, written_bytes={}, dropped={}, disk_free_bytes=10**12
+    )
+    kinds = dict(report.warnings)
+    assert "500 EventPacket seq jump(s)" in kinds["seq_jump"] and f"{UINT64_MAX}" in kinds["seq_jump"]
+    assert "driver restarted" in kinds["seq_restart"]
+    assert health.counters()["event_packet_seq_jumps"] == 500
+    # The largest gap that still counts as lost packets, then one more, then saturation.
+    health.on_event_packet(seq=10)
+    assert health.on_event_packet(seq=11 + MAX_SEQ_GAP) == MAX_SEQ_GAP
+    assert health.on_event_packet(seq=12 + 3 * MAX_SEQ_GAP) == 0 and health.seq_jumps == 501
+    health.seq_gaps = UINT64_MAX - 5
+    health.on_event_packet(seq=12 + 3 * MAX_SEQ_GAP + 100)
+    assert health.seq_gaps == UINT64_MAX
+    for _ in range(3):
+        health.on_corrupt_packet("bad")
+    assert health.corrupt_packets == 3
 
 
 def test_health_trigger_rate_is_measured_on_the_sensor_clock() -> None:

@@ -545,3 +545,131 @@ def test_a_bad_parameter_is_refused_with_its_name(harness: Harness, tmp_path: Pa
     assert harness.recorder(tmp_path, flush_interval_s=2).config.flush_interval_s == 2.0  # YAML "2"
     with pytest.raises(RecorderError, match=r"episode\.lighting='dusk'"):
         harness.recorder(tmp_path, **{"episode.lighting": "dusk"})
+
+
+def _statuses(harness: Harness) -> list[Any]:
+    from enavi_msgs.msg import RecorderStatus
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    statuses: list[Any] = []
+    latched = QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    )
+    harness.node.create_subscription(RecorderStatus, "/enavi_recorder/status", statuses.append, latched)
+    return statuses
+
+
+def test_seq_alternating_between_0_and_uint64_max_does_not_stop_the_recorder(
+    harness: Harness, tmp_path: Path
+) -> None:
+    """Issue 15, 1: the lost-packet count once outgrew the status message's uint64 and the node died."""
+    from rclpy.serialization import serialize_message
+
+    spec = StreamSpec(duration_s=0.4, t0_host_ns=time.time_ns())
+    packets = [message for _, role, message in synthetic_messages(spec) if role == "events"]
+    recorder = harness.recorder(tmp_path, status_rate_hz=20.0, auto_start=True)
+    harness.publisher("events", type(packets[0]))
+    harness.wait_subscribed(recorder, {"events"})
+    statuses = _statuses(harness)
+    items = []
+    for index, packet in enumerate(packets):
+        packet.seq = 0 if index % 2 == 0 else 2**64 - 1
+        items.append((0, "events", serialize_message(packet)))
+    harness.publish(recorder, items)
+    count = len(statuses)
+    assert harness.spin(lambda: len(statuses) >= count + 3, timeout_s=5.0)  # the status timer goes on
+    status = statuses[-1]
+    assert status.recording and status.event_packet_seq_gaps == 0
+    assert any("seq jump" in warning for past in statuses for warning in past.warnings)
+    assert recorder._health.seq_jumps == len(packets) // 2
+    assert recorder.internal_errors == 0
+    folder = _stop_and_flush(harness, recorder)
+    assert _sidecar(folder)["status"] == "complete"  # not interrupted: the node never stopped
+    assert _sidecar(folder)["recording_health"]["event_packet_seq_jumps"] == len(packets) // 2
+    assert len(_bag_messages(folder)[TOPICS["events"]]) == len(packets)
+
+
+def test_hostile_traffic_on_every_topic_leaves_the_recorder_recording_and_counting(
+    harness: Harness, tmp_path: Path
+) -> None:
+    """Random and extreme field values, and bytes that are no message, on every subscribed topic."""
+    from event_camera_msgs.msg import EventPacket
+    from geometry_msgs.msg import Twist
+    from hostile_messages import extreme_int, garbage_bytes, hostile_message
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CameraInfo, Image, Joy
+
+    types = {"events": EventPacket, "image": Image, "camera_info": CameraInfo, "odom": Odometry}
+    types |= {"commands": Twist, "joy": Joy}
+    for role, message_type in types.items():
+        harness.publisher(role, message_type)
+    # Joy buttons 0 and 1 start and stop episodes: hostile Joy presses them at random.
+    recorder = harness.recorder(tmp_path, auto_start=True, start_button=0, stop_button=1, status_rate_hz=10.0)
+    harness.wait_subscribed(recorder, set(TOPICS))
+    statuses = _statuses(harness)
+    rng = np.random.default_rng(15)
+    spec = StreamSpec(duration_s=0.5, t0_host_ns=time.time_ns())
+    evt3 = [m.events for _, role, m in synthetic_messages(spec) if role == "events"]
+
+    def near_valid_packet() -> EventPacket:
+        """An evt3 packet with real or random event bytes and extreme header fields."""
+        packet = EventPacket(encoding="evt3")
+        packet.header.stamp.sec = extreme_int(rng, -(2**31), 2**31 - 1)
+        packet.header.stamp.nanosec = extreme_int(rng, 0, 999_999_999)
+        packet.width, packet.height = (extreme_int(rng, 0, 2**32 - 1) for _ in range(2))
+        if rng.random() < 0.5:
+            packet.width, packet.height = 640, 360
+        packet.seq = extreme_int(rng, 0, 2**64 - 1)
+        packet.time_base = extreme_int(rng, 0, 2**64 - 1)
+        packet.events = evt3[int(rng.integers(len(evt3)))] if rng.random() < 0.5 else garbage_bytes(rng)
+        return packet
+
+    sent = 0
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        for role, message_type in types.items():
+            kind = rng.random()
+            if role == "events" and kind < 0.4:
+                data = serialize_message(near_valid_packet())
+            elif kind < 0.8 or role == "commands":  # Twist is bounded: DDS refuses to send more bytes
+                data = serialize_message(hostile_message(message_type, rng, max_bytes=20_000))
+            else:
+                data = garbage_bytes(rng)
+            harness.publishers[role].publish(data)
+            sent += 1
+        harness.spin(lambda: False, timeout_s=0.002)
+    harness.spin(lambda: sum(topic.received for topic in recorder._health._topics.values()) >= sent, 5.0)
+
+    # Alive and answering: status goes on, a service call works, good packets still give triggers.
+    count = len(statuses)
+    assert harness.spin(lambda: len(statuses) >= count + 2, timeout_s=5.0)
+    assert recorder.internal_errors == 0
+    recorder.stop_episode()
+    assert recorder.wait_until_written(20.0)
+    # Every episode the Joy buttons opened was closed with its counts; together they say what the
+    # trigger scan could not use.
+    episodes = sorted(tmp_path.iterdir())
+    sidecars = [_sidecar(folder) for folder in episodes]
+    assert len(episodes) > 1 and {sidecar["status"] for sidecar in sidecars} == {"complete"}
+    totals = {
+        key: sum(sidecar["recording_health"][key] for sidecar in sidecars)
+        for key in ("corrupt_event_packets", "event_packet_seq_jumps")
+    }
+    assert totals["corrupt_event_packets"] > 0 and totals["event_packet_seq_jumps"] > 0
+    assert all(0 <= status.event_packet_seq_gaps <= 2**64 - 1 for status in statuses)
+    assert harness.call("/enavi_recorder/start_episode").success
+    from enavi_msgs.msg import TriggerEvent
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    triggers: list[Any] = []
+    deep = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    harness.node.create_subscription(TriggerEvent, TRIGGERS, triggers.append, deep)
+    assert harness.spin(lambda: recorder._trigger_publisher.get_subscription_count() > 0, timeout_s=5.0)
+    good = StreamSpec(duration_s=0.5, t0_host_ns=time.time_ns(), seed=3)  # its seq starts again at 0
+    harness.publish(recorder, [item for item in synthetic_messages(good) if item[1] == "events"])
+    assert harness.spin(lambda: sum(m.rising for m in triggers) == 15, timeout_s=5.0)  # 0.5 s at 30 Hz
+    folder = _stop_and_flush(harness, recorder)
+    assert _sidecar(folder)["status"] == "complete"
+    assert _bag_messages(folder)[TOPICS["events"]]
+    assert recorder.internal_errors == 0
