@@ -25,7 +25,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from enavi_msgs_py import typestore
 from enavi_sync.event_packet import parse_event_packet
 from enavi_sync.sync_params import SyncError, SyncParams
-from enavi_sync.synchronizer import EventPacketIn, ImageData, SyncedFrame, Synchronizer
+from enavi_sync.synchronizer import EventPacketIn, ImageData, SyncedFrame, Synchronizer, sensor_size_problem
 
 __all__ = [
     "GROUND_TRUTH_FILE",
@@ -142,7 +142,8 @@ def open_source(path: Path | str, params: SyncParams, *, need_odometry: bool | N
             calibration episodes.
 
     Raises:
-        SyncError: unreadable bag or sidecar, a broken episode, a missing or mistyped topic.
+        SyncError: unreadable bag or sidecar, a broken episode, a missing or mistyped topic, a
+            sidecar event sensor size outside 1..2048.
     """
     path = Path(path)
     metadata = _read_sidecar(path)
@@ -174,7 +175,11 @@ def open_source(path: Path | str, params: SyncParams, *, need_odometry: bool | N
     sensor = metadata.get("event_sensor") or {}
     event_size = None
     if isinstance(sensor, dict) and sensor.get("width") and sensor.get("height"):
-        event_size = (int(sensor["width"]), int(sensor["height"]))
+        event_size = (sensor["width"], sensor["height"])
+        problem = sensor_size_problem(event_size)
+        if problem:
+            msg = f"{path / SIDECAR_FILE}: event_sensor: {problem}"
+            raise SyncError(msg)
     ground_truth = path / GROUND_TRUTH_FILE
     return EpisodeSource(
         path=path,

@@ -14,8 +14,9 @@ The paper's label (section 3.C) is the mean of the samples that fall in the fram
   otherwise NaN.
 
 Samples must come in time order; a sample not later than the previous one is dropped and counted
-(``out_of_order``). Windows are (start, end] in host ns: a sample exactly at ``start`` belongs to the
-previous window.
+(``out_of_order``). A sample whose values are not finite numbers a float32 label can hold (NaN,
+infinite, beyond 3.4e38) is not a measurement: dropped and counted (``not_finite``). Windows are
+(start, end] in host ns: a sample exactly at ``start`` belongs to the previous window.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ class Average:
 
 
 _UNKNOWN = np.array([np.nan, np.nan], dtype=np.float32)
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 class WindowAverager:
@@ -86,16 +88,22 @@ class WindowAverager:
         """Samples offered."""
         self.out_of_order = 0
         """Samples dropped because they were not later than the previous one."""
+        self.not_finite = 0
+        """Samples dropped because a value was NaN, infinite or beyond float32."""
 
     def add(self, t_host_ns: int, linear_mps: float, angular_rps: float) -> bool:
-        """Add one sample; False (and counted) when it is not later than the last one."""
+        """Add one sample; False (and counted) when it is not later than the last one or not finite."""
         self.received += 1
+        linear_mps, angular_rps = float(linear_mps), float(angular_rps)
+        if not (abs(linear_mps) <= _FLOAT32_MAX and abs(angular_rps) <= _FLOAT32_MAX):  # NaN fails too
+            self.not_finite += 1
+            return False
         t_host_ns = int(t_host_ns)
         if self._times and t_host_ns <= self._times[-1]:
             self.out_of_order += 1
             return False
         self._times.append(t_host_ns)
-        self._values.append((float(linear_mps), float(angular_rps)))
+        self._values.append((linear_mps, angular_rps))
         if len(self._times) > self._max_samples:
             drop = len(self._times) - self._max_samples // 2
             del self._times[:drop]

@@ -29,6 +29,8 @@ import numpy.typing as npt
 
 from enavi_sync.sync_params import SyncError
 
+_MAX_WARP_SIDE = 32766  # cv2.remap refuses images of SHRT_MAX (32767) pixels or more a side
+
 __all__ = [
     "SUPPORTED_ENCODINGS",
     "RgbWarper",
@@ -96,9 +98,11 @@ def image_to_rgb(
             f"{step * max(height - 1, 0) + row_bytes} bytes, the message has {raw.size}"
         )
         raise SyncError(msg)
-    if raw.size < step * height:
-        raw = np.concatenate([raw, np.zeros(step * height - raw.size, dtype=np.uint8)])
-    rows = raw[: step * height].reshape(height, step)[:, :row_bytes]
+    # The rows, read in place (step >= row_bytes: they never overlap, and the check above keeps the
+    # last one inside the data). The last row may end right after its pixels, and a step of
+    # gigabytes costs nothing: padding the data up to step * height once took 8 GB and 22 s for a
+    # 120 kB message.
+    rows = np.lib.stride_tricks.as_strided(raw, shape=(height, row_bytes), strides=(step, 1))
     if bits == 16:
         # The high byte of each little- or big-endian sample.
         high = rows.reshape(height, width * channels, 2)[:, :, 0 if is_bigendian else 1]
@@ -194,6 +198,10 @@ class RgbWarper:
         if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)) or abs(np.linalg.det(matrix)) < 1e-12:
             msg = f"homography must be a finite, invertible 3x3 matrix, got {matrix.tolist()}"
             raise SyncError(msg)
+        if max(rgb_size) > _MAX_WARP_SIDE:
+            size = f"{rgb_size[0]}x{rgb_size[1]}"
+            msg = f"RGB frames of {size}: OpenCV warps at most {_MAX_WARP_SIDE} pixels a side"
+            raise SyncError(msg)
         self.rgb_size = rgb_size
         self.output_size = output_size
         self.to_output = event_to_output(event_size, output_size) @ matrix
@@ -213,7 +221,8 @@ class RgbWarper:
         span = max(
             (rgb_size[0] - 1) / max(np.ptp(mapped[0]), 1e-9), (rgb_size[1] - 1) / max(np.ptp(mapped[1]), 1e-9)
         )
-        self._shrink = max(1, math.floor(span / 1.5))
+        # Never below one pixel a side (a frame one row tall has no y extent to measure).
+        self._shrink = max(1, min(math.floor(span / 1.5), *rgb_size))
         shrink_map = np.array(
             [
                 [self._shrink, 0.0, 0.5 * self._shrink - 0.5],

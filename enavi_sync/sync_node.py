@@ -16,6 +16,11 @@ label samples. A stream the synchronizer cannot go on with (sensor time jumping 
 without events) is logged as an error and the synchronizer restarts from the next message;
 ``/diagnostics`` (every ``diagnostics_period_s``) reports counts, repairs, the clock fit, the
 publish latency (p50/p99 from the arrival of a frame's last input) and warnings.
+
+Hostile input never ends the node (``docs/hostile-input.md``): a message the synchronizer refuses
+(an undecodable or impossible event packet under ``corrupt_packets: fail``, an image it cannot
+convert) restarts it, counted per input in ``refused_*``, with the frames it held in
+``frames_lost_in_restarts``; any other error, a bug, is counted in ``internal_errors`` too.
 """
 
 from __future__ import annotations
@@ -24,7 +29,9 @@ import array
 import collections
 import dataclasses
 import time
+import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
@@ -139,6 +146,14 @@ class SyncNode(Node):
         """Messages taken per input (events, image, odom, commands)."""
         self.restarts = 0
         """Times the synchronizer was restarted after an error."""
+        self.refused: collections.Counter[str] = collections.Counter()
+        """Messages per input (events, image, odom, commands) whose handling ended in an error."""
+        self.frames_lost_in_restarts = 0
+        """Frames received and not yet published when the synchronizer restarted (never published)."""
+        self.internal_errors = 0
+        """Errors other than :class:`SyncError` met while handling a message or a timer (a bug)."""
+        self.last_internal_error = ""
+        """The latest of them: where, what, and the line it was raised at."""
         self._last_error = ""
         self._warned = 0  # warnings of the synchronizer logged so far
         sensor_qos = QoSProfile(
@@ -170,18 +185,20 @@ class SyncNode(Node):
         self._diagnostics = self.create_publisher(
             DiagnosticArray, "/diagnostics", 10, event_callbacks=quiet_pub
         )
-        inputs: list[tuple[Any, str, Callable[[Any, dict[str, int]], None], QoSProfile, bool]] = [
-            (EventPacket, self.params.events_topic, self._on_events, sensor_qos, True),
-            (Image, self.params.image_topic, self._on_image, image_qos, False),
-            (Odometry, self.params.odom_topic, self._on_odom, reliable, False),
-            (Twist, self.params.commands_topic, self._on_command, commands_qos, False),
+        inputs: list[tuple[str, Any, str, Callable[[Any, dict[str, int]], None], QoSProfile, bool]] = [
+            ("events", EventPacket, self.params.events_topic, self._on_events, sensor_qos, True),
+            ("image", Image, self.params.image_topic, self._on_image, image_qos, False),
+            ("odom", Odometry, self.params.odom_topic, self._on_odom, reliable, False),
+            ("commands", Twist, self.params.commands_topic, self._on_command, commands_qos, False),
         ]
-        for kind, topic, callback, qos, raw in inputs:
+        for role, kind, topic, callback, qos, raw in inputs:
             self.create_subscription(
-                kind, topic, self._guarded(callback), qos, raw=raw, event_callbacks=quiet_sub
+                kind, topic, self._guarded(role, callback), qos, raw=raw, event_callbacks=quiet_sub
             )
-        self.create_timer(self.node_params.expire_period_s, self._on_expire)
-        self.create_timer(self.node_params.diagnostics_period_s, self._publish_diagnostics)
+        self.create_timer(self.node_params.expire_period_s, self._guarded_timer(self._on_expire))
+        self.create_timer(
+            self.node_params.diagnostics_period_s, self._guarded_timer(self._publish_diagnostics)
+        )
         self.get_logger().info(
             f"synchronizing {self.params.events_topic} + {self.params.image_topic} + {self.params.odom_topic}"
             f" + {self.params.commands_topic} -> {self.node_params.observation_topic}: output "
@@ -221,24 +238,60 @@ class SyncNode(Node):
         """The synchronizer in use (replaced after an error)."""
         return self._sync
 
-    def _guarded(self, callback: Callable[[Any, dict[str, int]], None]) -> Callable[[Any], None]:
-        """Wrap a callback: a :class:`SyncError` restarts the synchronizer instead of ending the node.
+    def _guarded(self, role: str, callback: Callable[[Any, dict[str, int]], None]) -> Callable[[Any], None]:
+        """Wrap a callback: an error restarts the synchronizer instead of ending the node.
 
-        The wrapper takes (message, message info): rclpy passes the info (with the middleware's
-        ``received_timestamp``) to callbacks of two parameters.
+        A :class:`SyncError` is input the synchronizer cannot go on with; any other exception
+        is a bug some input met, counted in ``internal_errors``. Either way the message is
+        counted in ``refused``, the error logged (throttled) and reported on ``/diagnostics``,
+        and the node goes on from the next message. The wrapper takes (message, message info):
+        rclpy passes the info (with the middleware's ``received_timestamp``) to callbacks of two
+        parameters.
         """
 
         def run(message: Any, info: dict[str, int]) -> None:
             try:
                 callback(message, info)
             except SyncError as error:
-                self._last_error = str(error)
-                self.restarts += 1
-                self.get_logger().error(f"synchronization restarts: {error}", throttle_duration_sec=1.0)
-                self._sync = self._new_synchronizer()
-                self._warned = 0
+                self.refused[role] += 1
+                self._restart(str(error))
+            except Exception as error:  # a node never dies on a message
+                self.refused[role] += 1
+                self._internal_error(f"a {role} message", error)
 
         return cast("Callable[[Any], None]", run)
+
+    def _guarded_timer(self, callback: Callable[[], None]) -> Callable[[], None]:
+        """Wrap a timer callback like :meth:`_guarded` (no message is refused)."""
+
+        def run() -> None:
+            try:
+                callback()
+            except SyncError as error:
+                self._restart(str(error))
+            except Exception as error:  # the timers must not end the node either
+                self._internal_error(callback.__name__, error)
+
+        return run
+
+    def _internal_error(self, where: str, error: Exception) -> None:
+        """A bug met on some input: counted, logged with where it happened (own throttle), restart."""
+        self.internal_errors += 1
+        frame = traceback.extract_tb(error.__traceback__)[-1]
+        self.last_internal_error = (
+            f"{where}: {type(error).__name__}: {error} ({Path(frame.filename).name}:{frame.lineno})"
+        )
+        self.get_logger().error(f"internal error on {self.last_internal_error}", throttle_duration_sec=5.0)
+        self._restart(f"internal error on {where} ({type(error).__name__}: {error})")
+
+    def _restart(self, reason: str) -> None:
+        """Start again with a new synchronizer; what the old one held is lost and counted."""
+        self._last_error = reason
+        self.restarts += 1
+        self.frames_lost_in_restarts += self._sync.pending_frames
+        self.get_logger().error(f"synchronization restarts: {reason}", throttle_duration_sec=1.0)
+        self._sync = self._new_synchronizer()
+        self._warned = 0
 
     def _publish(self, frames: list[SyncedFrame], received_ns: int) -> None:
         for frame in frames:
@@ -326,6 +379,10 @@ class SyncNode(Node):
         values = {
             "published": self.published,
             "restarts": self.restarts,
+            "frames_lost_in_restarts": self.frames_lost_in_restarts,
+            "internal_errors": self.internal_errors,
+            "last_internal_error": self.last_internal_error,
+            **{f"refused_{key}": count for key, count in self.refused.items()},
             "pending_frames": self._sync.pending_frames,
             "latency_p50_ms": round(p50, 3),
             "latency_p99_ms": round(p99, 3),

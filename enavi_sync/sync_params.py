@@ -36,6 +36,7 @@ class SyncError(EnaviError):
 WINDOW_MODES = ("between_triggers", "fixed_duration")
 TRIGGER_EDGES = ("rising", "falling")
 CORRUPT_PACKET_POLICIES = ("fail", "skip")
+_MAX_SENSOR_SIZE = 2048  # enavi_sync.evt3.MAX_SENSOR_SIZE (not imported: this module stays light)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,8 +198,8 @@ class NodeParams:
         diagnostics_period_s: how often ``/diagnostics`` is published.
         events_qos_depth: queue depth of the best-effort event subscription (packets).
         image_qos_depth: queue depth of the best-effort image subscription (frames).
-        event_width: event sensor width; 0: from the packets.
-        event_height: event sensor height; 0: from the packets.
+        event_width: event sensor width (at most 2048); 0: from the packets.
+        event_height: event sensor height (at most 2048); 0: from the packets.
     """
 
     observation_topic: str = "/enavi/observation"
@@ -223,6 +224,12 @@ class NodeParams:
         width, height = self.event_width, self.event_height
         if (width == 0) != (height == 0) or min(width, height) < 0:
             msg = f"parameters event_width, event_height = {width}, {height}: both 0 or both positive"
+            raise SyncError(msg)
+        if max(width, height) > _MAX_SENSOR_SIZE:
+            msg = (
+                f"parameters event_width, event_height = {width}, {height}: at most "
+                f"{_MAX_SENSOR_SIZE} (EVT 3.0 has 11-bit addresses)"
+            )
             raise SyncError(msg)
 
 

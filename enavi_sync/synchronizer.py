@@ -41,6 +41,7 @@ import numpy.typing as npt
 from enavi_sync.clock_map import ClockMap
 from enavi_sync.episode_file import FLAG_EMPTY_WINDOW, FLAG_HOST_TIME_WINDOW
 from enavi_sync.event_windows import EventWindow, EventWindower
+from enavi_sync.evt3 import MAX_SENSOR_SIZE
 from enavi_sync.frame_matcher import FrameDecision, FrameMatcher
 from enavi_sync.labels import EMPTY_HOLD, EMPTY_INTERPOLATE, WindowAverager
 from enavi_sync.rgb import RgbWarper, image_to_rgb, uncalibrated_homography
@@ -54,6 +55,7 @@ __all__ = [
     "ImageData",
     "SyncedFrame",
     "Synchronizer",
+    "sensor_size_problem",
 ]
 
 SYNC_TRIGGER = "trigger"
@@ -85,6 +87,18 @@ _COUNT_KEYS = (
 )
 _SEGMENT_MAX_US = 50_000
 _MAX_PENDING_FRAMES = 300
+
+
+def sensor_size_problem(size: tuple[int, int]) -> str | None:
+    """Why ``size`` (width, height) cannot be an EVT 3.0 sensor's, or None when it can.
+
+    EVT 3.0 addresses x and y with 11 bits: each side is a whole number in 1..2048.
+    """
+    width, height = size
+    whole = all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in size)
+    if whole and 0 < width <= MAX_SENSOR_SIZE and 0 < height <= MAX_SENSOR_SIZE:
+        return None
+    return f"sensor size {width}x{height} outside 1..{MAX_SENSOR_SIZE}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +178,13 @@ class Synchronizer:
         homography: calibrated RGB -> event pixel homography (3x3), or None for the uncalibrated
             scaling.
         calibrated_rgb_size: the RGB size the homography holds for (checked against the frames).
-        event_size: (width, height) of the event sensor; None: taken from the first packet.
+        event_size: (width, height) of the event sensor; None: taken from the first packet
+            whose header gives a size EVT 3.0 can address (1..2048 each). While the size is not
+            known, a packet that gives another (e.g. 4294967295x4294967295) is corrupt and
+            dropped (``corrupt_packets``); once it is known, the packets' own sizes are not read.
+
+    Raises:
+        SyncError: ``event_size`` outside 1..2048.
     """
 
     def __init__(
@@ -178,6 +198,11 @@ class Synchronizer:
         self.params = params
         self._homography = None if homography is None else np.asarray(homography, dtype=np.float64)
         self._calibrated_rgb_size = calibrated_rgb_size
+        if event_size is not None:
+            problem = sensor_size_problem(event_size)
+            if problem:
+                raise SyncError(f"the event {problem}")
+            event_size = (int(event_size[0]), int(event_size[1]))
         self.event_size = event_size
         self._windower: EventWindower | None = None
         self._clock = ClockMap(bucket_us=params.clock_bucket_us, window_buckets=params.clock_window_buckets)
@@ -289,8 +314,19 @@ class Synchronizer:
         for packet in packets:
             self.counts["event_packets"] += 1
             if packet.encoding != "evt3":
-                self.corrupt_packet(f"encoding {packet.encoding!r}, not evt3", packet.seq)
+                shown = packet.encoding if len(packet.encoding) <= 40 else packet.encoding[:40] + "..."
+                self.corrupt_packet(f"encoding {shown!r}, not evt3", packet.seq)
                 continue
+            size_bytes = getattr(packet.data, "nbytes", None)
+            size_bytes = len(packet.data) if size_bytes is None else size_bytes
+            if size_bytes % 2:  # decoded, its odd byte would shift every later packet by one byte
+                self.corrupt_packet(f"{size_bytes} event bytes, not whole 16-bit EVT3 words", packet.seq)
+                continue
+            if self._windower is None and self.event_size is None and packet.size is not None:
+                problem = sensor_size_problem(packet.size)
+                if problem:  # the size is needed now, and this packet's header cannot give it
+                    self.corrupt_packet(f"its header gives a {problem}", packet.seq)
+                    continue
             self._count_seq(packet.seq)
             if self._windower is None:
                 self._make_windower(packet.size)
@@ -330,7 +366,7 @@ class Synchronizer:
 
     def _make_windower(self, size: tuple[int, int] | None) -> None:
         if self.event_size is None:
-            if size is None or size[0] <= 0 or size[1] <= 0:
+            if size is None:
                 msg = "the event sensor size is unknown (no sidecar, and the packets give none)"
                 raise SyncError(msg)
             self.event_size = (int(size[0]), int(size[1]))
@@ -573,8 +609,10 @@ class Synchronizer:
             report["unknown_words"] = stats.unknown_words
         report["odometry_samples"] = self._odom.received
         report["odometry_out_of_order"] = self._odom.out_of_order
+        report["odometry_not_finite"] = self._odom.not_finite
         report["command_samples"] = self._cmd.received
         report["command_out_of_order"] = self._cmd.out_of_order
+        report["command_not_finite"] = self._cmd.not_finite
         report["clock_resets"] = self._clock.resets
         if self._clock.ready:
             fit = self._clock.fit

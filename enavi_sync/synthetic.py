@@ -68,6 +68,8 @@ class EpisodeSpec:
         drop_edges: rising-edge indices missing from the event stream.
         drop_packets: packet indices not published (their ``seq`` is skipped).
         corrupt_packet: index of a packet published with a wrong ``encoding``, or -1.
+        impossible_size_packets: indices of packets whose header gives the sensor size
+            4294967295x4294967295 (their events are the stream's).
         no_trigger: write no trigger edges at all.
         time_jump_packet: from this packet on, sensor time is ``time_jump_us`` earlier (-1: never).
         time_jump_us: how far sensor time jumps back.
@@ -97,6 +99,7 @@ class EpisodeSpec:
     drop_edges: frozenset[int] = frozenset()
     drop_packets: frozenset[int] = frozenset()
     corrupt_packet: int = -1
+    impossible_size_packets: frozenset[int] = frozenset()
     no_trigger: bool = False
     time_jump_packet: int = -1
     time_jump_us: int = 2_000_000
@@ -292,10 +295,11 @@ class _Messages:
                 lost += cd.size
                 continue
             t_ns = int(spec.host_ns(start)) + (spec.packet_delay_us + int(rng.exponential(100.0))) * 1000
+            impossible = index in spec.impossible_size_packets
             packet = kind(
                 header=self.header(t_ns, "event_camera"),
-                height=spec.event_size[1],
-                width=spec.event_size[0],
+                height=2**32 - 1 if impossible else spec.event_size[1],
+                width=2**32 - 1 if impossible else spec.event_size[0],
                 seq=index + 1,
                 time_base=0,
                 encoding="mono" if index == spec.corrupt_packet else "evt3",

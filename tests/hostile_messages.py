@@ -126,7 +126,8 @@ def hostile_message(
     return message
 
 
-def garbage_bytes(rng: np.random.Generator) -> bytes:
+def garbage_bytes(rng: np.random.Generator, max_size: int = 5000) -> bytes:
     """Serialized-looking bytes that are no message: a CDR header, then random bytes (or nothing)."""
     header = [b"", b"\x00\x01\x00\x00", b"\x00\x00\x00\x00", b"\x07\x07\x00\x00"][int(rng.integers(4))]
-    return header + rng.integers(0, 256, int(rng.choice([0, 3, 17, 200, 5000])), dtype=np.uint8).tobytes()
+    size = min(max_size, int(rng.choice([0, 3, 17, 200, 5000])))
+    return header + rng.integers(0, 256, size, dtype=np.uint8).tobytes()

@@ -230,3 +230,166 @@ def test_command_line_help_and_a_refused_parameter() -> None:
     assert refused.stderr.strip().splitlines() == [
         "enavi-sync-node: sync parameter output_width = 0 must be positive"
     ]
+
+
+def _raw_publishers(make_node: Any) -> tuple[Any, dict[str, Any]]:
+    from event_camera_msgs.msg import EventPacket
+    from geometry_msgs.msg import Twist
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    node = make_node("hostile_player")
+    reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    deep_sensor = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+    publishers = {
+        "events": node.create_publisher(EventPacket, "/event_camera/events", deep_sensor),
+        "image": node.create_publisher(Image, "/image_raw", qos_profile_sensor_data),
+        "odom": node.create_publisher(Odometry, "/odom", reliable),
+        "commands": node.create_publisher(Twist, "/commands/velocity", reliable),
+    }
+    return node, publishers
+
+
+def test_an_impossible_sensor_size_restarts_the_synchronization_and_the_node_goes_on(
+    tmp_path: Path, ros_context: Any, ros_executor: Any, make_node: Any, spin: Any
+) -> None:
+    """Issue 15, 2: at start-up and after a restart, a 4294967295x4294967295 packet ended the node."""
+    from enavi_sync.event_packet import serialize_event_packet
+    from enavi_sync.sync_node import SyncNode
+
+    node = SyncNode(
+        context=ros_context, cli_args=["--ros-args", "--params-file", str(_params_file(tmp_path))]
+    )
+    ros_executor.add_node(node)
+    try:
+        _, publishers = _raw_publishers(make_node)
+        assert spin(lambda: publishers["events"].get_subscription_count() >= 1, timeout_s=10.0)
+        events = publishers["events"]
+        words = b"\x00\x80\x05\x60\x02\x00\x03\x28"  # TIME_HIGH, TIME_LOW, ADDR_Y, ADDR_X: one event
+
+        def packet(seq: int, width: int, height: int) -> bytes:
+            return serialize_event_packet(
+                stamp_ns=1_000_000 * seq, frame_id="cam", width=width, height=height, seq=seq, events=words
+            )
+
+        for seq in (1, 2):  # at start-up, then after the restart the first one caused
+            events.publish(packet(seq, 2**32 - 1, 2**32 - 1))
+            assert spin(lambda s=seq: node.received["events"] == s and node.restarts == s, timeout_s=5.0)
+        assert node.refused["events"] == 2 and node.internal_errors == 0
+        assert "its header gives a sensor size 4294967295x4294967295 outside 1..2048" in node._last_error
+        events.publish(packet(3, 64, 48))
+        assert spin(lambda: node.received["events"] == 3, timeout_s=5.0)
+        assert node.synchronizer.event_size == (64, 48) and node.restarts == 2
+    finally:
+        ros_executor.remove_node(node)
+        node.destroy_node()
+
+
+def test_hostile_traffic_on_every_input_and_the_node_still_synchronizes(
+    tmp_path: Path, ros_context: Any, ros_executor: Any, make_node: Any, spin: Any
+) -> None:
+    """Random and extreme values (and bytes that are no message) on all four inputs for seconds,
+    then a good episode: its frames come out, and the counters say what was refused."""
+    import time
+
+    from enavi_msgs.msg import SyncedObservation
+    from event_camera_msgs.msg import EventPacket
+    from geometry_msgs.msg import Twist
+    from hostile_messages import extreme_int, garbage_bytes, hostile_message
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    from enavi_sync.event_packet import serialize_event_packet
+    from enavi_sync.sync_node import SyncNode
+
+    spec = EpisodeSpec(duration_s=1.0, packet_us=4_000, ground_truth=False, seed=5)  # the EVK4's 4 ms
+    write_episode(tmp_path / "bags", spec)
+    good = list(raw_messages(open_source(tmp_path / "bags" / spec.name, SyncParams())))
+    good_packets = [raw for role, _, raw, _ in good if role == "events"]
+    node = SyncNode(
+        context=ros_context, cli_args=["--ros-args", "--params-file", str(_params_file(tmp_path))]
+    )
+    ros_executor.add_node(node)
+    observations: list[Any] = []
+    try:
+        player, publishers = _raw_publishers(make_node)
+        player.create_subscription(
+            SyncedObservation,
+            "/enavi/observation",
+            observations.append,
+            QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT),
+        )
+        assert spin(lambda: all(p.get_subscription_count() >= 1 for p in publishers.values()), timeout_s=10.0)
+        rng = np.random.default_rng(2)
+        types = {"events": EventPacket, "image": Image, "odom": Odometry, "commands": Twist}
+
+        def near_valid(role: str) -> bytes:
+            if role == "events":
+                from enavi_sync.event_packet import parse_event_packet
+
+                events = parse_event_packet(good_packets[int(rng.integers(len(good_packets)))]).events
+                choice = rng.random()
+                # Random words cost the windower most (each time jump opens segments, about 200 ms
+                # per 5 kB, docs/hostile-input.md): short ones keep the traffic going.
+                garbage = garbage_bytes(rng, max_size=200) + (b"\x01" if choice < 0.7 else b"")
+                data = bytes(events) if choice < 0.5 else garbage
+                return serialize_event_packet(
+                    stamp_ns=extreme_int(rng, -(2**31) * 10**9, (2**31 - 1) * 10**9),
+                    frame_id="event_camera",
+                    width=extreme_int(rng, 0, 2**32 - 1) if rng.random() < 0.5 else 64,
+                    height=extreme_int(rng, 0, 2**32 - 1) if rng.random() < 0.5 else 48,
+                    seq=extreme_int(rng, 0, 2**64 - 1),
+                    events=data,
+                )
+            image = Image(
+                encoding=str(rng.choice(["rgb8", "bgr8", "mono8", "bayer_rggb8", "rgba8", "16UC1"]))
+            )
+            image.width, image.height = (
+                int(rng.choice([0, 1, 2, 3, 80, 40_000, 2**32 - 1])) for _ in range(2)
+            )
+            image.step = int(rng.choice([0, image.width, 3 * image.width, 2**32 - 1])) % 2**32
+            image.data = rng.integers(
+                0, 256, int(rng.choice([0, 1, 3 * 80 * 64, 120_000])), np.uint8
+            ).tobytes()
+            image.header.stamp.sec = extreme_int(rng, -(2**31), 2**31 - 1)
+            return serialize_message(image)
+
+        sent = dict.fromkeys(types, 0)
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            for role, message_type in types.items():
+                kind = rng.random()
+                if kind < 0.4 and role in ("events", "image"):
+                    data = near_valid(role)
+                elif kind < 0.85 or role == "commands":  # Twist is bounded: DDS sends no more bytes
+                    # Random event bytes are the slow case (above): at most 2 kB of them here.
+                    size = 2_000 if role == "events" else 20_000
+                    data = serialize_message(hostile_message(message_type, rng, max_bytes=size))
+                else:
+                    data = garbage_bytes(rng)
+                publishers[role].publish(data)
+                sent[role] += 1
+            spin(lambda: False, timeout_s=0.002)
+        spin(
+            lambda: node.received["odom"] + node.received["commands"] >= sent["odom"] + sent["commands"] - 60,
+            5.0,
+        )
+        assert node.internal_errors == 0, node.last_internal_error
+        assert node.restarts > 0 and node.refused["events"] > 0 and node.refused["image"] > 0
+
+        # A good episode after it: the node synchronizes it (a restart may take the first frames).
+        published = node.published
+        for role, _, raw, _ in good:
+            before = node.received[role]
+            publishers[role].publish(bytes(raw))
+            assert spin(lambda r=role, b=before: node.received[r] > b, timeout_s=5.0), f"{role} lost"
+        assert spin(lambda: node.published - published >= 15, timeout_s=5.0), node.synchronizer.repairs()
+        assert node.internal_errors == 0, node.last_internal_error
+        good_rows = [m for m in observations if m.rgb.width == OUT[0] and m.event_count > 0]
+        assert len(good_rows) >= 15
+    finally:
+        ros_executor.remove_node(node)
+        node.destroy_node()

@@ -68,6 +68,37 @@ def test_bad_images_are_refused_with_a_reason() -> None:
         image_to_rgb(b"\0" * 74, width=5, height=5, encoding="rgb8")
 
 
+def test_a_huge_step_costs_nothing_and_the_last_row_needs_no_padding() -> None:
+    """A 120 kB message with step 2**32 - 1 once made the converter allocate 8 GB (hostile input)."""
+    import tracemalloc
+
+    data = np.arange(120_000, dtype=np.int64).astype(np.uint8)
+    tracemalloc.start()
+    try:
+        out = image_to_rgb(data, width=1, height=1, encoding="rgb8", step=2**32 - 1)
+        peak_bytes = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert out.tolist() == [[[0, 1, 2]]] and peak_bytes < 1_000_000
+    # Two padded rows and a last row that ends with its pixels: 13 + 13 + 12 bytes.
+    rows = image_to_rgb(data[:38], width=4, height=3, encoding="rgb8", step=13)
+    assert rows[:, :, 0].tolist() == [[0, 3, 6, 9], [13, 16, 19, 22], [26, 29, 32, 35]]
+
+
+@pytest.mark.parametrize("size", [(1, 1), (2, 1), (32766, 1), (1, 32766), (40, 3)])
+def test_frames_of_any_shape_opencv_takes_are_warped(size: tuple[int, int]) -> None:
+    """One row or one column tall: the area pre-shrink once shrank them to nothing (an OpenCV error)."""
+    warper = RgbWarper(
+        uncalibrated_homography(size, (64, 48)), rgb_size=size, event_size=(64, 48), output_size=(32, 24)
+    )
+    assert warper(np.full((size[1], size[0], 3), 7, np.uint8)).shape == (24, 32, 3)
+
+
+def test_frames_too_large_for_opencv_are_refused_with_a_reason() -> None:
+    with pytest.raises(SyncError, match="RGB frames of 40000x1: OpenCV warps at most 32766 pixels a side"):
+        RgbWarper(np.eye(3), rgb_size=(40000, 1), event_size=(64, 48), output_size=(32, 24))
+
+
 def test_warp_puts_rgb_points_where_the_homography_says() -> None:
     rgb_size, event_size, output_size = (640, 512), (640, 360), (320, 180)
     homography = np.array([[0.97, 0.02, 12.0], [-0.015, 0.96, -60.0], [1e-6, 0.0, 1.0]])
