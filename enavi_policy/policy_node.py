@@ -34,6 +34,14 @@ went out for most of a period, and sends zero once the newest action's observati
 going: freshness is judged by when the observation arrived, not when inference finished.
 ONNX Runtime and torch release the GIL while they compute, so the timer keeps its rate.
 
+Hostile input (``docs/hostile-input.md``). An observation the model cannot take (wrong size or
+encoding, short data) is refused and counted (``observations_rejected``); a model that fails on
+one is counted (``inference_errors``); either way no action comes from it and the timer sends
+zeros. Stamps are read as the message gives them, negative or far off (they only feed the
+latency statistics and the oracle's pairing). Any other error in a callback, a bug, is logged
+(throttled) and counted (``internal_errors``); in the command timer it publishes a zero in place
+of the command it could not decide, so a failing node stops the robot.
+
 Clocks: timeouts and latencies use a steady clock (the node's ROS clock with ``use_sim_time``);
 ``TwistStamped`` stamps and the observation-stamp latency use ROS time.
 """
@@ -59,7 +67,6 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
@@ -90,6 +97,11 @@ TELEOP_STATE_QOS = QoSProfile(
 """The teleop heartbeat, as this node reads it (compatible with teleop's transient_local offer)."""
 _WORKER_JOIN_TIMEOUT_S = 1.0
 _PERCENTILES = (50, 90, 99)
+
+
+def _stamp_ns(stamp: Any) -> int:
+    """A ``builtin_interfaces/Time`` in ns, as sent (rclpy's ``Time.from_msg`` refuses a negative one)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class PolicyNodeError(PolicyCommandError):
@@ -340,6 +352,7 @@ class PolicyNode(Node):
                 "commands_published",
                 "zeros_published",
                 "oracle_truths_received",
+                "internal_errors",
             ),
             0,
         )
@@ -353,7 +366,7 @@ class PolicyNode(Node):
         message_type = TwistStamped if wiring.stamped else Twist
         self._command_publisher = self.create_publisher(message_type, wiring.velocity_topic, COMMAND_QOS)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
-        self._result_ready = self.create_guard_condition(self._on_inference)
+        self._result_ready = self.create_guard_condition(self._guarded(self._on_inference))
         self._worker = _InferenceWorker(runner, self._result_ready.trigger)
         observation_qos = QoSProfile(
             depth=wiring.observation_qos_depth,
@@ -361,13 +374,15 @@ class PolicyNode(Node):
             history=HistoryPolicy.KEEP_LAST,
         )
         self.create_subscription(
-            SyncedObservation, wiring.observation_topic, self._on_observation, observation_qos
+            SyncedObservation, wiring.observation_topic, self._guarded(self._on_observation), observation_qos
         )
-        self.create_subscription(Bool, wiring.teleop_active_topic, self._on_teleop_state, TELEOP_STATE_QOS)
+        self.create_subscription(
+            Bool, wiring.teleop_active_topic, self._guarded(self._on_teleop_state), TELEOP_STATE_QOS
+        )
         self._truth = getattr(runner, "truth", None)  # the baseline's oracle: fed from the simulator
         if self._truth is not None:
             self.create_subscription(
-                PersonTruth, wiring.oracle_truth_topic, self._on_person_truth, ORACLE_TRUTH_QOS
+                PersonTruth, wiring.oracle_truth_topic, self._guarded(self._on_person_truth), ORACLE_TRUTH_QOS
             )
             self.get_logger().warning(
                 f"baseline detector oracle: the person box comes from {wiring.oracle_truth_topic} "
@@ -376,10 +391,28 @@ class PolicyNode(Node):
             )
         self.create_service(SetBool, "~/enable", self._on_enable)
         self.create_timer(self.config.period_s, self._on_timer, clock=self._timing_clock)
-        self.create_timer(wiring.diagnostics_period_s, self._publish_diagnostics, clock=self._timing_clock)
+        self.create_timer(
+            wiring.diagnostics_period_s, self._guarded(self._publish_diagnostics), clock=self._timing_clock
+        )
         self._log_configuration()
 
     # ---- inputs -------------------------------------------------------------------------------
+
+    def _guarded(self, callback: Callable[..., None]) -> Callable[..., None]:
+        """``callback`` that counts and logs an exception instead of ending the node with it."""
+
+        def run(*args: Any) -> None:
+            try:
+                callback(*args)
+            except Exception as error:  # a node never dies on a message
+                self._internal_error(callback.__name__, error)
+
+        return run
+
+    def _internal_error(self, where: str, error: Exception) -> None:
+        self.counters["internal_errors"] += 1
+        self._last_error = f"internal error in {where}: {type(error).__name__}: {error}"
+        self.get_logger().error(self._last_error, throttle_duration_sec=5.0)
 
     def _now_s(self) -> float:
         return self._timing_clock.now().nanoseconds * 1e-9
@@ -412,7 +445,7 @@ class PolicyNode(Node):
             self._last_error = str(error)
             self.get_logger().error(f"observation refused: {error}", throttle_duration_sec=5.0)
             return
-        stamp_ns = Time.from_msg(message.header.stamp).nanoseconds
+        stamp_ns = _stamp_ns(message.header.stamp)
         if self._worker.submit(_Observation(rgb, events, now_s, stamp_ns, time.perf_counter())):
             self.counters["observations_skipped_busy"] += 1
 
@@ -456,7 +489,7 @@ class PolicyNode(Node):
     def _on_person_truth(self, message: PersonTruth) -> None:
         assert self._truth is not None
         self._truth.put(
-            Time.from_msg(message.header.stamp).nanoseconds,
+            _stamp_ns(message.header.stamp),
             bool(message.visible),
             np.asarray(message.bbox_event_px, dtype=np.float64),
             (int(message.event_width), int(message.event_height)),
@@ -482,7 +515,11 @@ class PolicyNode(Node):
     # ---- outputs ------------------------------------------------------------------------------
 
     def _on_timer(self) -> None:
-        self._decide(new_action=False)
+        try:
+            self._decide(new_action=False)
+        except Exception as error:  # the safety net itself failed: stop the robot
+            self._internal_error("the command timer", error)
+            self._publish_command(Velocity(0.0, 0.0))
 
     def _decide(self, *, new_action: bool) -> Velocity | None:
         """Publish what the core decides; return the command when it answers a new action."""

@@ -557,3 +557,122 @@ def test_sigterm_still_sends_the_last_zero(
     assert process.returncode == 0, stderr[-2000:]
     spin(lambda: twists.messages[-1][1].linear.x == 0.0, timeout_s=2.0)
     assert twists.messages[-1][1].linear.x == 0.0
+
+
+@pytest.mark.parametrize("backend", ["onnx", "oracle"])
+def test_hostile_traffic_on_every_input_never_gives_a_bad_command_and_the_node_answers(
+    backend: str,
+    make_policy: Callable[..., PolicyNode],
+    make_node: Callable[..., Any],
+    fusion_model: Path,
+    spin: Callable[..., bool],
+    tmp_path: Path,
+) -> None:
+    """Random and extreme values on every subscribed topic (observations, the teleop heartbeat, the
+    oracle's truth) for seconds: every command stays finite and within the limits, zeros come when
+    the observations stop, and a good observation is answered afterwards."""
+    from hostile_messages import extreme_int, hostile_message
+
+    node = make_node("policy_hostile_rig")
+    twists = Recorder()
+    node.create_subscription(Twist, "commands/velocity", twists, COMMAND_QOS)
+    observations = node.create_publisher(SyncedObservation, "/enavi/observation", SENSOR_QOS)
+    heartbeat = node.create_publisher(Bool, "/enavi_teleop/active", ACTIVE_QOS)
+    truths = node.create_publisher(PersonTruth, "/enavi_sim/person_truth", ORACLE_TRUTH_QOS)
+    if backend == "oracle":
+        gains = tmp_path / "gains.json"
+        gains.write_text(
+            '{"kp_omega": 1.0, "ki_omega": 0, "kd_omega": 0, "kp_v": 2.0, "ki_v": 0, "kd_v": 0, '
+            '"height_setpoint": 0.9, "integral_limit": 1.0, "v_max_mps": 0.5, "omega_max_rps": 1.0}'
+        )
+        overrides: dict[str, Any] = {
+            "model_path": str(gains),
+            "backend": "baseline",
+            "baseline_detector": "oracle",
+        }
+    else:
+        overrides = {"model_path": str(fusion_model)}
+    policy = make_policy(require_teleop=False, start_enabled=True, teleop_holdoff_s=0.1, **overrides, **FAST)
+    subscribed = [observations, heartbeat] + ([truths] if backend == "oracle" else [])
+    assert spin(lambda: all(p.get_subscription_count() >= 1 for p in subscribed))
+    rng = np.random.default_rng(7)
+
+    def near_valid() -> SyncedObservation:
+        """The model's sizes and encodings, random pixels, an extreme stamp."""
+        rgb = rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8)
+        events = rng.integers(0, 65536, (HEIGHT, WIDTH, 2), dtype=np.int64).astype(np.uint16)
+        message = observation(rgb, events)
+        message.header.stamp.sec = extreme_int(rng, -(2**31), 2**31 - 1)
+        message.header.stamp.nanosec = extreme_int(rng, 0, 2**32 - 1)
+        return message
+
+    deadline = time.monotonic() + 2.5
+    sent = 0
+    while time.monotonic() < deadline:
+        message = (
+            near_valid() if rng.random() < 0.4 else hostile_message(SyncedObservation, rng, max_bytes=5000)
+        )
+        observations.publish(message)
+        sent += 1
+        if rng.random() < 0.3:
+            heartbeat.publish(hostile_message(Bool, rng))
+        if backend == "oracle":
+            truth = hostile_message(PersonTruth, rng)
+            if rng.random() < 0.5:
+                truth.header.stamp = message.header.stamp  # the observation's own frame
+            truths.publish(truth)
+        spin(lambda: False, timeout_s=0.005)
+    assert spin(lambda: policy.counters["observations_received"] >= sent - 5, timeout_s=5.0)
+    assert policy.counters["internal_errors"] == 0, policy.last_error
+    assert policy.counters["observations_rejected"] > 0
+
+    # The observations stop (and the heartbeat is silent): zeros, at the timer's rate.
+    stopped_s = time.monotonic()
+    assert spin(
+        lambda: sum(m.linear.x == 0.0 and m.angular.z == 0.0 for m in twists.since(stopped_s)) >= 10, 3.0
+    )
+    last = twists.since(stopped_s)[-5:]
+    assert all(m.linear.x == 0.0 and m.angular.z == 0.0 for m in last)
+
+    # Good observations are still answered.
+    answered = policy.counters["inferences"]
+    for _ in range(10):
+        stamp = node.get_clock().now().to_msg()
+        if backend == "oracle":
+            truth = PersonTruth(visible=True, event_width=64, event_height=36, distance_m=3.0)
+            truth.header.stamp = stamp
+            truth.bbox_event_px = [5.0, 0.0, 15.0, 20.0]
+            truths.publish(truth)
+            spin(lambda: False, timeout_s=0.02)
+        observations.publish(observation(RGB, EVENTS, stamp))
+        spin(lambda: False, timeout_s=PERIOD_S)
+    assert spin(lambda: policy.counters["inferences"] >= answered + 5, timeout_s=3.0)
+    assert spin(lambda: any(m.linear.x != 0.0 for m in twists.since(stopped_s)), timeout_s=2.0)
+    if backend == "onnx":
+        assert spin(
+            lambda: twists.messages[-1][1].linear.x == pytest.approx(float(EXPECTED[0]), abs=1e-5),
+            timeout_s=2.0,
+        )
+    commands = [(m.linear.x, m.angular.z) for _, m in twists.messages]
+    assert all(np.isfinite(v) and np.isfinite(w) and abs(v) <= 0.5 and abs(w) <= 1.5 for v, w in commands)
+    assert policy.counters["internal_errors"] == 0, policy.last_error
+
+
+def test_a_failing_command_decision_sends_zeros_and_is_counted(
+    make_policy: Callable[..., PolicyNode], rig: Any, fusion_model: Path, spin: Callable[..., bool]
+) -> None:
+    """The safety net of the safety net: should deciding a command ever raise (a bug), the timer
+    still runs and sends zero instead of ending the node."""
+    _, _, twists = rig
+    policy = make_policy(model_path=str(fusion_model), require_teleop=False, start_enabled=True, **FAST)
+    assert spin(lambda: sum(m.linear.x != 0.0 for _, m in twists.messages) >= 3)
+
+    def broken_step(now_s: float, *, new_action: bool = False) -> Any:
+        raise ZeroDivisionError("injected")
+
+    policy.core.step = broken_step  # type: ignore[method-assign]
+    broken_s = time.monotonic()
+    assert spin(lambda: len(twists.since(broken_s + 0.05)) >= 5)
+    assert all(m.linear.x == 0.0 and m.angular.z == 0.0 for m in twists.since(broken_s + 0.05))
+    assert policy.counters["internal_errors"] >= 5
+    assert "ZeroDivisionError: injected" in policy.last_error
