@@ -24,7 +24,8 @@ reconnects does nothing. Enabling the policy needs the deadman held too (by defa
 hand-over is deliberate: hold the deadman, press enable, release the deadman.
 
 Indices out of the message's range read as 0 (axes) and not pressed (buttons); NaN axis values
-read as 0. Both are reported by :meth:`TeleopCore.layout_problem`.
+read as 0. Both are reported by :meth:`TeleopCore.layout_problem`, and counted
+(``joy_messages_not_fitting``, ``joy_axes_not_finite``).
 """
 
 from __future__ import annotations
@@ -287,6 +288,10 @@ class TeleopCore:
         self._command = ZERO
         self.joy_messages = 0
         """Joy messages received."""
+        self.joy_messages_not_fitting = 0
+        """Joy messages too short for a configured axis or button (those read as 0, not pressed)."""
+        self.joy_axes_not_finite = 0
+        """Joy messages whose stick axis (linear or angular) was NaN or infinite (read as 0)."""
 
     def joystick_live(self, now_s: float) -> bool:
         """Whether a Joy message arrived within ``joy_timeout_s`` of ``now_s``."""
@@ -318,6 +323,14 @@ class TeleopCore:
         self._buttons = tuple(int(b) for b in buttons)
         self._last_joy_s = now_s
         self.joy_messages += 1
+        if self.layout_problem() is not None:
+            self.joy_messages_not_fitting += 1
+        cfg = self.config
+        if any(
+            0 <= index < len(self._axes) and not math.isfinite(float(self._axes[index]))
+            for index in (cfg.axis_linear, cfg.axis_angular)
+        ):
+            self.joy_axes_not_finite += 1
         previous = self._previous_buttons
         self._previous_buttons = self._buttons
         if previous is None:

@@ -17,6 +17,11 @@ Services called (``std_srvs``), on button presses: ``/enavi_recorder/start_episo
 ``/enavi_recorder/stop_episode`` (Trigger), ``/enavi_policy_node/enable`` (SetBool). Calls are
 asynchronous; an unavailable service is logged, never waited for.
 
+Hostile input (``docs/hostile-input.md``): a Joy message of any length and any values is taken as
+the core reads it (NaN axes as 0, missing indices as released, both counted); an error met while
+handling one or in the command timer, a bug, is logged (throttled) and counted
+(``internal_errors``), and the node publishes a zero in place of the command it could not decide.
+
 The mapping itself lives in :mod:`enavi_teleop.core`; the device reader in
 :mod:`enavi_teleop.joystick_device`. The node takes a context and parameter overrides so that other
 components (the simulator's closed loop, tests) can run it in-process.
@@ -172,6 +177,8 @@ class TeleopNode(Node):
         self._last_service_result = ""
         self.commands_published = 0
         """Velocity messages published (zeros included)."""
+        self.internal_errors = 0
+        """Errors met handling a Joy message or a tick (bugs); each one stopped the robot."""
         self.create_timer(self.config.period_s, self._tick, clock=self._timing_clock)
         self.create_timer(wiring.diagnostics_period_s, self._publish_diagnostics, clock=self._timing_clock)
         self._log_configuration()
@@ -182,7 +189,10 @@ class TeleopNode(Node):
         return self._timing_clock.now().nanoseconds * 1e-9
 
     def _on_joy(self, message: Joy) -> None:
-        self._take_joy(message.axes, message.buttons)
+        try:
+            self._take_joy(message.axes, message.buttons)
+        except Exception as error:  # a node never dies on a message; this one stops the robot
+            self._internal_error("a Joy message", error)
 
     def _take_joy(self, axes: Any, buttons: Any) -> None:
         for press in self.core.on_joy(axes, buttons, self._now_s()):
@@ -190,8 +200,10 @@ class TeleopNode(Node):
         problem = self.core.layout_problem()
         if problem != self._layout_problem:
             self._layout_problem = problem
-            if problem:
-                self.get_logger().warning(f"joystick layout does not fit the parameters: {problem}")
+            if problem:  # throttled: a pad whose messages change length would repeat it every message
+                self.get_logger().warning(
+                    f"joystick layout does not fit the parameters: {problem}", throttle_duration_sec=5.0
+                )
 
     def _read_device(self) -> None:
         device = self._device
@@ -229,7 +241,23 @@ class TeleopNode(Node):
 
     # ---- outputs ------------------------------------------------------------------------------
 
+    def _internal_error(self, where: str, error: Exception) -> None:
+        """Count and log an unexpected error, and stop the robot (the command is unknown)."""
+        self.internal_errors += 1
+        self.get_logger().error(
+            f"internal error handling {where} ({type(error).__name__}: {error}); sending zero",
+            throttle_duration_sec=5.0,
+        )
+        self.core.shutdown()  # the next command ramps up from rest
+        self._publish_command(Velocity())
+
     def _tick(self) -> None:
+        try:
+            self._step()
+        except Exception as error:  # the timer must go on, and the robot stop
+            self._internal_error("the command timer", error)
+
+    def _step(self) -> None:
         self._read_device()
         result = self.core.tick(self._now_s())
         # The heartbeat goes first, so that a policy node hears "active" before our first command.
@@ -247,7 +275,7 @@ class TeleopNode(Node):
     def _carry_out(self, press: ButtonPress) -> None:
         logger = self.get_logger()
         if press.refused:
-            logger.warning(f"{press.action.value}: {press.refused}")
+            logger.warning(f"{press.action.value}: {press.refused}", throttle_duration_sec=1.0)
             return
         if press.action is ButtonAction.START_EPISODE:
             self._call(self._episode_start, Trigger.Request(), "start episode")
@@ -261,7 +289,7 @@ class TeleopNode(Node):
     def _call(self, client: Any, request: Any, label: str) -> None:
         if not client.service_is_ready():
             self._last_service_result = f"{label}: {client.srv_name} not available"
-            self.get_logger().warning(self._last_service_result)
+            self.get_logger().warning(self._last_service_result, throttle_duration_sec=1.0)
             return
         future = client.call_async(request)
         future.add_done_callback(lambda done: self._on_response(label, done))
@@ -300,6 +328,9 @@ class TeleopNode(Node):
             KeyValue(key="joystick_live", value=str(live).lower()),
             KeyValue(key="deadman_held", value=str(self.core.deadman_held(now_s)).lower()),
             KeyValue(key="joy_messages", value=str(self.core.joy_messages)),
+            KeyValue(key="joy_messages_not_fitting", value=str(self.core.joy_messages_not_fitting)),
+            KeyValue(key="joy_axes_not_finite", value=str(self.core.joy_axes_not_finite)),
+            KeyValue(key="internal_errors", value=str(self.internal_errors)),
             KeyValue(key="commands_published", value=str(self.commands_published)),
             KeyValue(key="last_service_result", value=self._last_service_result),
         ]

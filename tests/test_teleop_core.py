@@ -185,6 +185,19 @@ def test_short_messages_are_reported_and_never_drive() -> None:
     assert core.layout_problem() is None
 
 
+def test_messages_read_as_neutral_are_counted() -> None:
+    core = TeleopCore(TeleopConfig(**FAST))
+    core.on_joy([1.0, 1.0], [1, 1], now_s=0.0)  # too short for the layout
+    axes, buttons = joy(0.5, 0.0, 4)
+    axes[1] = math.nan  # the linear stick
+    core.on_joy(axes, buttons, now_s=0.1)
+    axes[1], axes[3] = 0.5, -math.inf
+    core.on_joy(axes, buttons, now_s=0.2)
+    axes[3], axes[0] = 0.0, math.nan  # an axis no command uses
+    core.on_joy(axes, buttons, now_s=0.3)
+    assert (core.joy_messages, core.joy_messages_not_fitting, core.joy_axes_not_finite) == (4, 1, 2)
+
+
 def test_shutdown_sends_a_zero_only_while_driving() -> None:
     core = TeleopCore(TeleopConfig(**FAST))
     assert core.shutdown() is None

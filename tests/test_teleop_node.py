@@ -341,3 +341,73 @@ def test_ctrl_c_while_driving_still_sends_the_last_zero(
     assert process.returncode == 0, stderr[-2000:]
     spin(lambda: twists.messages[-1][1].linear.x == 0.0, timeout_s=2.0)
     assert twists.messages[-1][1].linear.x == 0.0
+
+
+def test_hostile_joy_messages_never_give_a_bad_command_and_the_pad_still_drives(
+    make_teleop: Callable[..., TeleopNode], rig: Any, spin: Callable[..., bool]
+) -> None:
+    """Joy messages of any length with NaN, infinite, huge and random values, buttons at the int32
+    limits, for seconds: every command finite and within the scales, the robot stops when they end,
+    a good pad drives afterwards, and the counts say what was read as neutral."""
+    import math
+
+    import numpy as np
+    from hostile_messages import extreme_float, extreme_int, hostile_message
+
+    node, pad, twists, active = rig
+    pad.running = False
+    joy = node.create_publisher(Joy, "joy", COMMAND_QOS)
+    teleop = make_teleop(**FAST)
+    assert spin(lambda: joy.get_subscription_count() >= 1)
+    rng = np.random.default_rng(3)
+    deadline = time.monotonic() + 2.5
+    sent = 0
+    while time.monotonic() < deadline:
+        if rng.random() < 0.5:
+            message = hostile_message(Joy, rng)
+        else:  # the configured layout, the deadman mostly held, values anywhere
+            axes = [extreme_float(rng, 3.4e38) for _ in range(8)]
+            buttons = [extreme_int(rng, -(2**31), 2**31 - 1) for _ in range(11)]
+            buttons[DEADMAN] = 1 if rng.random() < 0.8 else 0
+            message = Joy(axes=axes, buttons=buttons)
+        joy.publish(message)
+        sent += 1
+        spin(lambda: False, timeout_s=0.005)
+    assert spin(lambda: teleop.core.joy_messages >= sent, timeout_s=5.0)
+    stopped_s = time.monotonic()
+    assert spin(lambda: not teleop.core.joystick_live(teleop._now_s()), timeout_s=2.0)
+    spin(lambda: False, timeout_s=0.3)
+    commands = [(m.linear.x, m.angular.z) for _, m in twists.messages]
+    assert len(commands) > 20 and any(v != 0.0 for v, _ in commands)  # it did drive meanwhile
+    assert all(math.isfinite(v) and math.isfinite(w) and abs(v) <= 0.6 and abs(w) <= 1.8 for v, w in commands)
+    assert commands[-1] == (0.0, 0.0)  # the joystick went quiet: the robot stops
+    assert not twists.since(stopped_s + 0.5 + 2 * PERIOD_S)  # and nothing after the zero
+    assert teleop.core.joy_axes_not_finite > 0 and teleop.core.joy_messages_not_fitting > 0
+    assert teleop.internal_errors == 0
+
+    pad.running = True
+    pad.set(1.0, 0.0, DEADMAN)
+    back_s = time.monotonic()
+    assert spin(
+        lambda: sum(m.linear.x == pytest.approx(0.3) for m in twists.since(back_s)) >= 5, timeout_s=3.0
+    )
+    assert active.messages[-1][1].data is True
+
+
+def test_a_failing_tick_sends_zero_and_is_counted(
+    make_teleop: Callable[..., TeleopNode], rig: Any, spin: Callable[..., bool]
+) -> None:
+    """Should deciding a command ever raise (a bug), the timer goes on and sends zero."""
+    _, pad, twists, _ = rig
+    teleop = make_teleop(**FAST)
+    pad.set(1.0, 0.0, DEADMAN)
+    assert spin(lambda: sum(m.linear.x != 0.0 for _, m in twists.messages) >= 3)
+
+    def broken_tick(now_s: float) -> Any:
+        raise ZeroDivisionError("injected")
+
+    teleop.core.tick = broken_tick  # type: ignore[method-assign]
+    broken_s = time.monotonic()
+    assert spin(lambda: len(twists.since(broken_s + 0.05)) >= 5)
+    assert all(m.linear.x == 0.0 and m.angular.z == 0.0 for m in twists.since(broken_s + 0.05))
+    assert teleop.internal_errors >= 5
