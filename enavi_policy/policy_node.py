@@ -37,8 +37,10 @@ ONNX Runtime and torch release the GIL while they compute, so the timer keeps it
 Hostile input (``docs/hostile-input.md``). An observation the model cannot take (wrong size or
 encoding, short data) is refused and counted (``observations_rejected``); a model that fails on
 one is counted (``inference_errors``); either way no action comes from it and the timer sends
-zeros. Stamps are read as the message gives them, negative or far off (they only feed the
-latency statistics and the oracle's pairing). Any other error in a callback, a bug, is logged
+zeros. A ``PersonTruth`` whose sensor size is impossible or whose visible box is not on the
+sensor is refused (``oracle_truths_rejected``): its frame has no truth, so no action. Stamps are
+read as the message gives them, negative or far off (they only feed the latency statistics and
+the oracle's pairing). Any other error in a callback, a bug, is logged
 (throttled) and counted (``internal_errors``); in the command timer it publishes a zero in place
 of the command it could not decide, so a failing node stops the robot.
 
@@ -96,7 +98,21 @@ TELEOP_STATE_QOS = QoSProfile(
 )
 """The teleop heartbeat, as this node reads it (compatible with teleop's transient_local offer)."""
 _WORKER_JOIN_TIMEOUT_S = 1.0
+_MAX_SENSOR_SIZE = 2048  # EVT 3.0 addresses x and y with 11 bits
 _PERCENTILES = (50, 90, 99)
+
+
+def _truth_problem(visible: bool, box: npt.NDArray[np.float64], event_size: tuple[int, int]) -> str:
+    """Why a ``PersonTruth`` cannot be used ("" when it can): its sensor, or a visible box off it."""
+    width, height = event_size
+    if not (0 < width <= _MAX_SENSOR_SIZE and 0 < height <= _MAX_SENSOR_SIZE):
+        return f"event sensor {width}x{height} outside 1..{_MAX_SENSOR_SIZE}"
+    xs, ys = box[0::2], box[1::2]
+    inside = bool(np.isfinite(box).all() and xs.min() >= -1.0 and ys.min() >= -1.0)
+    inside = inside and xs.max() <= width + 1.0 and ys.max() <= height + 1.0
+    if visible and not inside:
+        return f"a visible person's box {box.tolist()} is not on the {width}x{height} sensor"
+    return ""
 
 
 def _stamp_ns(stamp: Any) -> int:
@@ -352,6 +368,7 @@ class PolicyNode(Node):
                 "commands_published",
                 "zeros_published",
                 "oracle_truths_received",
+                "oracle_truths_rejected",
                 "internal_errors",
             ),
             0,
@@ -488,13 +505,16 @@ class PolicyNode(Node):
 
     def _on_person_truth(self, message: PersonTruth) -> None:
         assert self._truth is not None
-        self._truth.put(
-            _stamp_ns(message.header.stamp),
-            bool(message.visible),
-            np.asarray(message.bbox_event_px, dtype=np.float64),
-            (int(message.event_width), int(message.event_height)),
-        )
         self.counters["oracle_truths_received"] += 1
+        box = np.asarray(message.bbox_event_px, dtype=np.float64)
+        size = (int(message.event_width), int(message.event_height))
+        problem = _truth_problem(bool(message.visible), box, size)
+        if problem:  # no truth for that frame: its observation is refused, the robot not driven
+            self.counters["oracle_truths_rejected"] += 1
+            self._last_error = f"oracle truth refused: {problem}"
+            self.get_logger().error(self._last_error, throttle_duration_sec=5.0)
+            return
+        self._truth.put(_stamp_ns(message.header.stamp), bool(message.visible), box, size)
 
     def _on_teleop_state(self, message: Bool) -> None:
         self.core.on_teleop_state(bool(message.data), self._now_s())

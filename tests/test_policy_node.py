@@ -625,6 +625,8 @@ def test_hostile_traffic_on_every_input_never_gives_a_bad_command_and_the_node_a
     assert spin(lambda: policy.counters["observations_received"] >= sent - 5, timeout_s=5.0)
     assert policy.counters["internal_errors"] == 0, policy.last_error
     assert policy.counters["observations_rejected"] > 0
+    if backend == "oracle":
+        assert 0 < policy.counters["oracle_truths_rejected"] < policy.counters["oracle_truths_received"]
 
     # The observations stop (and the heartbeat is silent): zeros, at the timer's rate.
     stopped_s = time.monotonic()
