@@ -63,7 +63,14 @@ SYNC_HOST_TIME = "host_time"
 SYNC_FIXED_WINDOW = "fixed_window"
 
 CLOCK_SAMPLE_PACKETS = 8
-"""Every this many event packets one gives the clock map a (sensor time, stamp) pair."""
+"""At most this many event packets pass from one (sensor time, stamp) pair of the clock map to the next."""
+CLOCK_SAMPLE_NS = 8_000_000
+"""A packet stamped at least this long after the last pair's packet gives the next pair earlier.
+
+Frames are decided only as far as the last pair, so the pairs' spacing in time is latency online.
+At 1 ms packets the count rules (a pair every eighth packet, 8 ms); metavision_driver's ~4 ms EVK4
+packets get a pair every second packet instead of every 32 ms, which delayed frames by 10 ms at the
+median and up to 32 ms (synthetic 4 ms stream; 0 and 5 ms with this rule)."""
 
 _TIME_BACK_LIMIT_US = 1_000_000
 _COUNT_KEYS = (
@@ -226,7 +233,8 @@ class Synchronizer:
         self._emitted_end_host_ns: int | None = None
         self._last_seq: int | None = None
         self._last_packet_stamp_ns: int | None = None
-        self._packets_decoded = 0
+        self._packets_since_sample = 0
+        self._sample_stamp_ns: int | None = None  # stamp of the last clock pair's packet
         self._unmapped_edges: list[int] = []
         self._clock_progress_us: int | None = None
         self._latest_pair_us: int | None = None
@@ -303,9 +311,10 @@ class Synchronizer:
     def add_event_packets(self, packets: Sequence[EventPacketIn]) -> list[SyncedFrame]:
         """Feed consecutive EventPackets at once (offline: fewer calls, the same result).
 
-        Every ``CLOCK_SAMPLE_PACKETS``-th packet of the stream gives the clock map a pair (the
-        sensor time the stream had reached when the packet began, and its stamp); the packets
-        between two such packets are decoded together. Edges are mapped to host time with the
+        Every ``CLOCK_SAMPLE_PACKETS``-th packet of the stream, or the first stamped
+        ``CLOCK_SAMPLE_NS`` after the last such packet if that comes first, gives the clock map a
+        pair (the sensor time the stream had reached when the packet began, and its stamp); the
+        packets between two such packets are decoded together. Edges are mapped to host time with the
         fit of the first pair after them (interpolating, not extrapolating), and frames are
         decided only as far as the last pair. So the result does not depend on how packets are
         grouped into calls.
@@ -334,9 +343,7 @@ class Synchronizer:
             if self._last_packet_stamp_ns is not None and t_host_ns < self._last_packet_stamp_ns:
                 self.counts["packet_stamps_backwards"] += 1
             self._last_packet_stamp_ns = t_host_ns
-            sample = self._packets_decoded % CLOCK_SAMPLE_PACKETS == 0
-            self._packets_decoded += 1
-            if sample:
+            if self._clock_sample(t_host_ns):
                 self._decode(chunk, packet.seq)
                 chunk = []
                 assert self._windower is not None
@@ -346,12 +353,25 @@ class Synchronizer:
                     if self._windower.time_us is not None:
                         self._add_clock_pair(self._windower.time_us, t_host_ns, packet.seq)
                     else:
-                        self._packets_decoded = 0  # sample again at the next packet
+                        self._sample_stamp_ns = None  # sample again at the next packet
                     continue
                 self._add_clock_pair(self._windower.time_us, t_host_ns, packet.seq)
             chunk.append(packet.data)
         self._decode(chunk, packets[-1].seq if packets else None)
         return self._advance()
+
+    def _clock_sample(self, t_host_ns: int) -> bool:
+        """Whether the packet stamped ``t_host_ns`` gives the clock map its next pair."""
+        if self._sample_stamp_ns is not None:
+            self._packets_since_sample += 1
+            if (
+                self._packets_since_sample < CLOCK_SAMPLE_PACKETS
+                and t_host_ns - self._sample_stamp_ns < CLOCK_SAMPLE_NS
+            ):
+                return False
+        self._packets_since_sample = 0
+        self._sample_stamp_ns = t_host_ns
+        return True
 
     def _count_seq(self, seq: int | None) -> None:
         if seq is None:
