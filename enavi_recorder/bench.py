@@ -4,7 +4,8 @@
 processes, as on the robot:
 
 - a *drivers* process publishing 1280x1024 rgb8 ``Image`` + ``CameraInfo`` at 30 Hz, EVT3
-  ``EventPacket`` s at 1 kHz carrying 10 Mev/s (best effort, like metavision_driver) with the
+  ``EventPacket`` s at 1 kHz (a stress case: metavision_driver sends the EVK4's about every
+  4 ms) carrying 10 Mev/s (best effort, like metavision_driver) with the
   30 Hz trigger's edges inside, and ``Odometry`` at 50 Hz (reliable);
 - the real ``enavi-recorder`` console script (``auto_start``), writing to ``--out``.
 

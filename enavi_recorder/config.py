@@ -215,8 +215,9 @@ class RecorderConfig:
         types: role -> expected message type.
         extra_topics: further topics, ``/name`` or ``/name:pkg/msg/Type``.
         subscription_depth: KeepLast depth of every subscription but the events'.
-        events_subscription_depth: KeepLast depth of the EventPacket subscription (1 kHz: 1000
-            packets are one second the executor may fall behind without losing any).
+        events_subscription_depth: KeepLast depth of the EventPacket subscription: 1000 packets
+            are four seconds of the EVK4's ~4 ms packets (one second at 1 kHz) the executor may
+            fall behind without losing any.
         start_button: ``/joy`` button index that starts an episode (-1: none).
         stop_button: ``/joy`` button index that stops the episode (-1: none).
         expected_trigger_rate_hz: the camera trigger's rate (30 Hz on the robot).

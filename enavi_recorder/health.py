@@ -7,9 +7,11 @@ per current problem).
 
 What is checked and why:
 
-- **Trigger edges.** The camera trigger's edges live inside the EVT3 stream. No edges while
-  events flow means the driver is not listening to its trigger input (``trigger_in_mode`` not
-  ``external``) or the cable is off; a rate off the expected 30 Hz means a wrong trigger source.
+- **Trigger edges.** The camera trigger's edges live inside the EVT3 stream. The EVK4 (IMX636,
+  a 4th-generation sensor) has no trigger out: the 30 Hz pulse comes from an external generator
+  wired to the EVK4's trigger in and the Blackfly's GPIO line. No edges while events flow means
+  the driver is not listening to its trigger input (``trigger_in_mode`` not ``external``), or
+  the generator or its cable is off; a rate off the expected 30 Hz means a wrong trigger source.
 - **RGB frames per rising edge.** Every rising edge starts one exposure, so every edge should be
   followed by one frame. :class:`FrameTriggerMatcher` pairs them by host time (a frame is stamped
   about ``frame_latency_s`` after its edge's packet); an edge left without a frame
@@ -537,7 +539,8 @@ class StreamHealth:
                 (
                     "trigger_missing",
                     f"no trigger edges in the event stream for {since_s:.1f} s: set the event camera "
-                    "driver's trigger_in_mode to external (and check the trigger cable)",
+                    "driver's trigger_in_mode to external (and check the 30 Hz trigger generator and "
+                    "its cable to the EVK4's trigger in)",
                 )
             ]
         expected = config.expected_trigger_rate_hz

@@ -588,7 +588,8 @@ class RecorderNode(Node):
     def _on_message(self, key: str, data: bytes, info: dict[str, Any]) -> None:
         self._handle_safely(key, data, info)
         # Take what else is waiting on this subscription now: one executor wake-up per burst
-        # instead of one per message (the executor's per-callback cost dominates at 1 kHz).
+        # instead of one per message (the executor's per-callback cost dominates at high packet
+        # rates: the 1 kHz stress case, four times the EVK4's ~4 ms packets).
         subscribed = self._subscribed.get(key)
         if subscribed is None:
             return

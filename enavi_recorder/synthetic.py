@@ -1,10 +1,12 @@
 """Robot-like input streams for testing and benchmarking the recorder, made with the EVT3 encoder.
 
 What the robot's drivers publish, in miniature or at full size: EVT3 ``EventPacket`` s of about
-1 ms of sensor time each (cut at arbitrary words, numbered by ``seq``) whose stream carries the
-30 Hz trigger's edges (50 % duty), an RGB ``Image`` plus ``CameraInfo`` per rising edge
-(stamped ``frame_latency_ms`` after it, optionally with frames dropped), ``Odometry`` at 50 Hz,
-``Twist`` commands and ``Joy`` at 20 Hz. Host time = ``t0_host_ns`` + sensor time (no drift).
+``packet_period_us`` of sensor time each (1 ms by default, four times the rate of
+metavision_driver's ~4 ms EVK4 packets: the harder case), cut at arbitrary words, numbered by
+``seq``, whose stream carries the 30 Hz trigger's edges (50 % duty), an RGB ``Image`` plus
+``CameraInfo`` per rising edge (stamped ``frame_latency_ms`` after it, optionally with frames
+dropped), ``Odometry`` at 50 Hz, ``Twist`` commands and ``Joy`` at 20 Hz. Host time = ``t0_host_ns``
++ sensor time (no drift).
 
 CD events come in short row runs (1..6 neighbouring pixels at one time), which the encoder
 writes as vector words the way the EVK4 does; the byte rate is then about 2.5 bytes per event,
@@ -39,7 +41,8 @@ class StreamSpec:
 
     Attributes:
         duration_s: sensor time covered.
-        packet_period_us: sensor time per EventPacket (the driver's 1 ms).
+        packet_period_us: sensor time per EventPacket (metavision_driver: about 4000 on the
+            EVK4, whatever its ``event_message_time_threshold``).
         events_per_s: CD event rate.
         event_width: event sensor width, pixels.
         event_height: event sensor height, pixels.

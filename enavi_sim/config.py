@@ -206,7 +206,11 @@ class ClockParams:
         usb_jitter_s: mean of its exponential jitter.
         sdk_buffer_bytes: the SDK hands over a buffer after this many bytes ...
         sdk_buffer_timeout_s: ... or this long after the buffer's first word.
-        packet_time_threshold_s: the driver's ``event_message_time_threshold``.
+        packet_time_threshold_s: the driver's ``event_message_time_threshold``. On the EVK4
+            metavision_driver's packets come about every 4 ms whatever it says: the SDK hands its
+            buffers over at that pace (``sdk_buffer_timeout_s: 0.004`` with a large
+            ``sdk_buffer_bytes`` models it). The defaults give packets of 1-2 ms, more of them:
+            the harder case for the nodes.
         frame_transfer_s: RGB frame transfer and driver latency after the exposure ends.
         frame_jitter_s: its standard deviation.
         frame_spike_probability: chance of a late frame (USB hiccup).

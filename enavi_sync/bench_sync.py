@@ -15,13 +15,14 @@ Three measurements, each printed as a Markdown table with the machine and its lo
 - **offline, full resolution**: a synthetic episode of 1280x720 events at ``--rate-mev`` Mev/s
   (EVK4-like words from :func:`enavi_sync.bench_codec.synthetic_stream`) with 1280x1024
   ``bayer_rggb8`` RGB at the trigger rate, odometry and commands, converted to 320x180.
-- **online, full resolution**: this process plays the same streams in real time (1 ms event
-  packets, 30.5 Hz frames stamped 22 ms after their edge, 50 Hz odometry, 20 Hz commands; the
-  events run on 0.1 s past the last frame so that its window closes) to an
-  ``enavi-sync-node`` process for ``--online-seconds``; the node reports, on ``/diagnostics``,
-  the latency from each frame's last needed input arriving (the middleware's receive time of
-  the message that completed the frame) to its observation being published, and how many it
-  published; this process counts the frames it sent and the observations it received.
+- **online, full resolution**: this process plays the same streams in real time (1 ms event packets,
+  a stress case: four times the rate of metavision_driver's ~4 ms EVK4 packets; 30.5 Hz frames
+  stamped 22 ms after their edge, 50 Hz odometry, 20 Hz commands; the events run on 0.1 s past the
+  last frame so that its window closes) to an ``enavi-sync-node`` process for ``--online-seconds``;
+  the node reports, on ``/diagnostics``, the latency from each frame's last needed input arriving
+  (the middleware's receive time of the message that completed the frame) to its observation being
+  published, and how many it published; this process counts the frames it sent and the observations
+  it received.
 
 The event stream for the full-resolution runs is one 524.288 ms block (16 trigger periods of
 32.768 ms, 30.5 Hz) encoded once and repeated with its TIME_HIGH words advanced by 128 (the

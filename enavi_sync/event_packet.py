@@ -1,12 +1,13 @@
 """A direct reader of serialized ``event_camera_msgs/EventPacket`` messages (CDR), without copying.
 
-Event packets arrive at about 1 kHz (the driver closes one per millisecond of host time), so the
-per-message cost of a general deserializer matters: ``rosbags`` takes ~70 µs per packet here,
-this reader a few. It reads exactly the message's CDR layout (XCDR1, little- or big-endian as the
-encapsulation header says, fields aligned to their size relative to the payload start) and hands
-out the event bytes as a view into the serialized buffer. :func:`serialize_event_packet` writes
-the same layout (for players and benchmarks that publish serialized messages). Tests check both
-against ``rosbags`` on the real recording.
+Event packets arrive at hundreds a second (metavision_driver publishes one per SDK buffer delivery,
+about every 4 ms on the EVK4 whatever ``event_message_time_threshold`` says; the simulator and the
+benchmarks use 1 ms), so the per-message cost of a general deserializer matters: ``rosbags`` takes
+~70 µs per packet here, this reader a few. It reads exactly the message's CDR layout (XCDR1, little-
+or big-endian as the encapsulation header says, fields aligned to their size relative to the payload
+start) and hands out the event bytes as a view into the serialized buffer.
+:func:`serialize_event_packet` writes the same layout (for players and benchmarks that publish
+serialized messages). Tests check both against ``rosbags`` on the real recording.
 """
 
 from __future__ import annotations

@@ -131,7 +131,8 @@ class SyncNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         # The parameters are read once and logged; parameter services would add six entities to
-        # every wait of the executor, which wakes about 1100 times a second.
+        # every wait of the executor, which wakes for every event packet (about 250 a second from
+        # the EVK4's driver, 1000 in the 1 ms stress case).
         kwargs.setdefault("start_parameter_services", False)
         super().__init__("enavi_sync_node", **kwargs)
         self.params, self.node_params = self._declare_parameters()
@@ -176,7 +177,7 @@ class SyncNode(Node):
             history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT
         )
         # No default QoS-event handlers: each is one more entity the executor rebuilds its wait
-        # set with on every message (1000 event packets a second).
+        # set with on every message (up to 1000 event packets a second).
         quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
         quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
         self._publisher = self.create_publisher(

@@ -12,7 +12,7 @@
     auto_start: false
     tune_malloc: true                     # large buffers on glibc's heap: about half the writer's CPU
     subscription_depth: 100
-    events_subscription_depth: 1000       # 1 s of 1 kHz EventPackets the executor may fall behind
+    events_subscription_depth: 1000       # packets the executor may fall behind: 4 s of the EVK4's ~4 ms ones
     # /joy buttons that start/stop episodes (-1: none). enavi-teleop's own episode buttons call
     # ~/start_episode and ~/stop_episode; set these only when enavi-teleop does not.
     start_button: -1
