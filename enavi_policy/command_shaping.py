@@ -10,7 +10,9 @@ when a new action is ready and on every tick of the node's fixed-rate timer. The
   publishes one zero.
 - Observation stale (the newest action's observation arrived more than ``observation_timeout_s``
   ago, or no action yet): publish zero every period. Zero is immediate, not ramped: the policy is
-  blind.
+  blind. The first tick that finds the observation stale while the last command moved the robot
+  sends the zero at once, even if that tick comes early after the previous command (a tick late
+  by a few ms, the next early, used to skip it and delay the zero by a period).
 - Fresh action: clamp to ``max_linear_mps`` / ``max_angular_rps`` (NaN or infinite outputs become
   zero), optionally smooth (first-order low-pass, ``smoothing_time_constant_s``), then limit the
   acceleration and deceleration per axis; publish it when it is new and repeat it on any tick
@@ -313,6 +315,7 @@ class PolicyCommandCore:
         self._enabled = config.start_enabled
         self._publishing = False  # a command went out since the core last fell silent
         self._last_publish_s: float | None = None
+        self._last_moved = False  # the last command published was not zero
         self._action: _Action | None = None
         self._action_is_new = False
 
@@ -382,6 +385,7 @@ class PolicyCommandCore:
         if gate in _GATE_MODES:
             # Teleop drives (or is about to): say nothing, and start from rest afterwards.
             self._publishing = False
+            self._last_moved = False
             self.shaper.reset()
             return Decision(None, _GATE_MODES[gate])
 
@@ -392,6 +396,7 @@ class PolicyCommandCore:
             answering
             or self._last_publish_s is None
             or now_s - self._last_publish_s >= _REPEAT_AFTER_PERIODS * self.config.period_s
+            or (not fresh and self._last_moved)  # blind now: stop at once
         )
         if not due:
             return Decision(None, Mode.DRIVING if fresh else Mode.OBSERVATION_STALE)
@@ -403,8 +408,10 @@ class PolicyCommandCore:
         self._last_publish_s = now_s
         if not fresh or action is None:
             self.shaper.reset()
+            self._last_moved = False
             return Decision(ZERO, Mode.OBSERVATION_STALE)
         command = self.shaper.step(action.velocity, dt_s)
+        self._last_moved = command != ZERO
         observation_time_s = None
         if answering:
             self._action_is_new = False
@@ -419,5 +426,6 @@ class PolicyCommandCore:
         was_publishing = self._publishing
         self._publishing = False
         self._last_publish_s = None
+        self._last_moved = False
         self.shaper.reset()
         return ZERO if was_publishing else None

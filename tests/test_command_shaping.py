@@ -106,6 +106,23 @@ def test_fresh_actions_drive_and_stale_ones_give_zero_every_period() -> None:
     assert all(d.mode is Mode.OBSERVATION_STALE for d in stale)
 
 
+def test_the_first_stale_tick_stops_the_robot_even_when_it_comes_early() -> None:
+    """Ticks jitter: one late, the next early. The tick that first finds the observation stale
+    sends zero even though it comes less than 0.9 periods after the last command (it used to be
+    skipped, and the zero came a period late: seen in test_drive_pipeline on the simulated clock)."""
+    core = core_with(require_teleop=False, start_enabled=True, **FAST)
+    core.on_action(Velocity(0.3, 0.0), observation_time_s=1.0)
+    assert core.step(1.0, new_action=True).command == Velocity(pytest.approx(0.3), 0.0)
+    late = 1.0 + 5 * PERIOD_S + 0.006  # driving still: the observation is 0.173 s old
+    assert core.step(late).command == Velocity(pytest.approx(0.3), 0.0)
+    early = late + 0.88 * PERIOD_S  # 0.202 s: stale now, and early after the last command
+    assert early - 1.0 > 0.2
+    assert core.step(early).command == ZERO
+    # Zeros then follow the period (none at once after the first).
+    assert core.step(early + 0.5 * PERIOD_S).command is None
+    assert core.step(early + PERIOD_S).command == ZERO
+
+
 def test_a_slow_inference_result_is_not_used() -> None:
     core = core_with(require_teleop=False, start_enabled=True, **FAST)
     # The observation arrived at t = 0; inference finished 0.5 s later: too old to act on.
