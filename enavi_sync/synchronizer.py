@@ -73,10 +73,12 @@ packets get a pair every second packet instead of every 32 ms, which delayed fra
 median and up to 32 ms (synthetic 4 ms stream; 0 and 5 ms with this rule)."""
 
 _TIME_BACK_LIMIT_US = 1_000_000
+_MAX_SEQ_GAP = 1_000_000  # as enavi-recorder's health: larger seq steps are jumps, not lost packets
 _COUNT_KEYS = (
     "event_packets",
     "event_packets_missing",
     "event_packet_seq_backwards",
+    "event_packet_seq_jumps",
     "packet_stamps_backwards",
     "corrupt_packets",
     "frames_out",
@@ -378,7 +380,9 @@ class Synchronizer:
             return
         if self._last_seq is not None:
             gap = int(seq) - self._last_seq - 1
-            if gap > 0:
+            if gap > _MAX_SEQ_GAP:  # more than an hour of packets: a corrupt seq, not lost packets
+                self.counts["event_packet_seq_jumps"] += 1
+            elif gap > 0:
                 self.counts["event_packets_missing"] += gap
             elif gap < 0:
                 self.counts["event_packet_seq_backwards"] += 1

@@ -56,6 +56,15 @@ def test_a_packet_of_an_odd_byte_count_is_corrupt_and_does_not_shift_the_stream(
         Synchronizer(SyncParams(), event_size=(64, 48)).add_events(b"\x00\x80\x01", 1_000, seq=1)
 
 
+def test_seq_values_at_the_uint64_limits_are_jumps_not_missing_packets() -> None:
+    sync = Synchronizer(SyncParams(corrupt_packets="skip"), event_size=(64, 48))
+    for index, seq in enumerate([0, 2**64 - 1, 0, 5, 7, 8 + 1_000_001]):  # the last: a gap of 1e6 + 1
+        sync.add_events(_words(), 1_000 * (index + 1), seq=seq)
+    assert sync.counts["event_packet_seq_jumps"] == 2
+    assert sync.counts["event_packet_seq_backwards"] == 1
+    assert sync.counts["event_packets_missing"] == 4 + 1  # 0 -> 5, 5 -> 7
+
+
 def test_impossible_sizes_from_the_sidecar_the_node_or_the_caller_are_refused(tmp_path: Path) -> None:
     with pytest.raises(SyncError, match=r"the event sensor size 4294967295x4294967295 outside 1\.\.2048"):
         Synchronizer(SyncParams(), event_size=IMPOSSIBLE)
