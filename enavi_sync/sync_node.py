@@ -198,7 +198,8 @@ class SyncNode(Node):
             )
         self.create_timer(self.node_params.expire_period_s, self._guarded_timer(self._on_expire))
         self.create_timer(
-            self.node_params.diagnostics_period_s, self._guarded_timer(self._publish_diagnostics)
+            self.node_params.diagnostics_period_s,
+            self._guarded_timer(self._publish_diagnostics, restart=False),
         )
         self.get_logger().info(
             f"synchronizing {self.params.events_topic} + {self.params.image_topic} + {self.params.odom_topic}"
@@ -262,8 +263,12 @@ class SyncNode(Node):
 
         return cast("Callable[[Any], None]", run)
 
-    def _guarded_timer(self, callback: Callable[[], None]) -> Callable[[], None]:
-        """Wrap a timer callback like :meth:`_guarded` (no message is refused)."""
+    def _guarded_timer(self, callback: Callable[[], None], *, restart: bool = True) -> Callable[[], None]:
+        """Wrap a timer callback like :meth:`_guarded` (no message is refused).
+
+        With ``restart`` false (the diagnostics), a bug is counted and logged and the
+        synchronizer keeps its frames.
+        """
 
         def run() -> None:
             try:
@@ -271,11 +276,11 @@ class SyncNode(Node):
             except SyncError as error:
                 self._restart(str(error))
             except Exception as error:  # the timers must not end the node either
-                self._internal_error(callback.__name__, error)
+                self._internal_error(callback.__name__, error, restart=restart)
 
         return run
 
-    def _internal_error(self, where: str, error: Exception) -> None:
+    def _internal_error(self, where: str, error: Exception, *, restart: bool = True) -> None:
         """A bug met on some input: counted, logged with where it happened (own throttle), restart."""
         self.internal_errors += 1
         frame = traceback.extract_tb(error.__traceback__)[-1]
@@ -283,7 +288,8 @@ class SyncNode(Node):
             f"{where}: {type(error).__name__}: {error} ({Path(frame.filename).name}:{frame.lineno})"
         )
         self.get_logger().error(f"internal error on {self.last_internal_error}", throttle_duration_sec=5.0)
-        self._restart(f"internal error on {where} ({type(error).__name__}: {error})")
+        if restart:
+            self._restart(f"internal error on {where} ({type(error).__name__}: {error})")
 
     def _restart(self, reason: str) -> None:
         """Start again with a new synchronizer; what the old one held is lost and counted."""
