@@ -332,7 +332,7 @@ def test_hostile_traffic_on_every_input_and_the_node_still_synchronizes(
 
                 events = parse_event_packet(good_packets[int(rng.integers(len(good_packets)))]).events
                 choice = rng.random()
-                # Random words cost the windower most (each time jump opens segments, about 200 ms
+                # Random words cost the windower most (each time jump opens segments, about 0.1 s
                 # per 5 kB, docs/hostile-input.md): short ones keep the traffic going.
                 garbage = garbage_bytes(rng, max_size=200) + (b"\x01" if choice < 0.7 else b"")
                 data = bytes(events) if choice < 0.5 else garbage
