@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from enavi_sync.codec.evt3 import MAX_SENSOR_SIZE
 from enavi_sync.core.clock_map import ClockMap
 from enavi_sync.core.event_windows import EventWindow, EventWindower
 from enavi_sync.core.frame_matcher import FrameDecision, FrameMatcher
@@ -55,6 +56,7 @@ __all__ = [
     "ImageData",
     "SyncedFrame",
     "Synchronizer",
+    "sensor_size_problem",
 ]
 
 SYNC_TRIGGER = "trigger"
@@ -62,13 +64,22 @@ SYNC_HOST_TIME = "host_time"
 SYNC_FIXED_WINDOW = "fixed_window"
 
 CLOCK_SAMPLE_PACKETS = 8
-"""Every this many event packets one gives the clock map a (sensor time, stamp) pair."""
+"""At most this many event packets pass from one (sensor time, stamp) pair of the clock map to the next."""
+CLOCK_SAMPLE_NS = 8_000_000
+"""A packet stamped at least this long after the last pair's packet gives the next pair earlier.
+
+Frames are decided only as far as the last pair, so the pairs' spacing in time is latency online.
+At 1 ms packets the count rules (a pair every eighth packet, 8 ms); metavision_driver's ~4 ms EVK4
+packets get a pair every second packet instead of every 32 ms, which delayed frames by 10 ms at the
+median and up to 32 ms (synthetic 4 ms stream; 0 and 5 ms with this rule)."""
 
 _TIME_BACK_LIMIT_US = 1_000_000
+_MAX_SEQ_GAP = 1_000_000  # as enavi-recorder's health: larger seq steps are jumps, not lost packets
 _COUNT_KEYS = (
     "event_packets",
     "event_packets_missing",
     "event_packet_seq_backwards",
+    "event_packet_seq_jumps",
     "packet_stamps_backwards",
     "corrupt_packets",
     "frames_out",
@@ -86,6 +97,18 @@ _COUNT_KEYS = (
 )
 _SEGMENT_MAX_US = 50_000
 _MAX_PENDING_FRAMES = 300
+
+
+def sensor_size_problem(size: tuple[int, int]) -> str | None:
+    """Why ``size`` (width, height) cannot be an EVT 3.0 sensor's, or None when it can.
+
+    EVT 3.0 addresses x and y with 11 bits: each side is a whole number in 1..2048.
+    """
+    width, height = size
+    whole = all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in size)
+    if whole and 0 < width <= MAX_SENSOR_SIZE and 0 < height <= MAX_SENSOR_SIZE:
+        return None
+    return f"sensor size {width}x{height} outside 1..{MAX_SENSOR_SIZE}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,7 +188,13 @@ class Synchronizer:
         homography: calibrated RGB -> event pixel homography (3x3), or None for the uncalibrated
             scaling.
         calibrated_rgb_size: the RGB size the homography holds for (checked against the frames).
-        event_size: (width, height) of the event sensor; None: taken from the first packet.
+        event_size: (width, height) of the event sensor; None: taken from the first packet
+            whose header gives a size EVT 3.0 can address (1..2048 each). While the size is not
+            known, a packet that gives another (e.g. 4294967295x4294967295) is corrupt and
+            dropped (``corrupt_packets``); once it is known, the packets' own sizes are not read.
+
+    Raises:
+        SyncError: ``event_size`` outside 1..2048.
     """
 
     def __init__(
@@ -179,6 +208,11 @@ class Synchronizer:
         self.params = params
         self._homography = None if homography is None else np.asarray(homography, dtype=np.float64)
         self._calibrated_rgb_size = calibrated_rgb_size
+        if event_size is not None:
+            problem = sensor_size_problem(event_size)
+            if problem:
+                raise SyncError(f"the event {problem}")
+            event_size = (int(event_size[0]), int(event_size[1]))
         self.event_size = event_size
         self._windower: EventWindower | None = None
         self._clock = ClockMap(bucket_us=params.clock_bucket_us, window_buckets=params.clock_window_buckets)
@@ -202,7 +236,8 @@ class Synchronizer:
         self._emitted_end_host_ns: int | None = None
         self._last_seq: int | None = None
         self._last_packet_stamp_ns: int | None = None
-        self._packets_decoded = 0
+        self._packets_since_sample = 0
+        self._sample_stamp_ns: int | None = None  # stamp of the last clock pair's packet
         self._unmapped_edges: list[int] = []
         self._clock_progress_us: int | None = None
         self._latest_pair_us: int | None = None
@@ -279,9 +314,10 @@ class Synchronizer:
     def add_event_packets(self, packets: Sequence[EventPacketIn]) -> list[SyncedFrame]:
         """Feed consecutive EventPackets at once (offline: fewer calls, the same result).
 
-        Every ``CLOCK_SAMPLE_PACKETS``-th packet of the stream gives the clock map a pair (the
-        sensor time the stream had reached when the packet began, and its stamp); the packets
-        between two such packets are decoded together. Edges are mapped to host time with the
+        Every ``CLOCK_SAMPLE_PACKETS``-th packet of the stream, or the first stamped
+        ``CLOCK_SAMPLE_NS`` after the last such packet if that comes first, gives the clock map a
+        pair (the sensor time the stream had reached when the packet began, and its stamp); the
+        packets between two such packets are decoded together. Edges are mapped to host time with the
         fit of the first pair after them (interpolating, not extrapolating), and frames are
         decided only as far as the last pair. So the result does not depend on how packets are
         grouped into calls.
@@ -290,8 +326,19 @@ class Synchronizer:
         for packet in packets:
             self.counts["event_packets"] += 1
             if packet.encoding != "evt3":
-                self.corrupt_packet(f"encoding {packet.encoding!r}, not evt3", packet.seq)
+                shown = packet.encoding if len(packet.encoding) <= 40 else packet.encoding[:40] + "..."
+                self.corrupt_packet(f"encoding {shown!r}, not evt3", packet.seq)
                 continue
+            size_bytes = getattr(packet.data, "nbytes", None)
+            size_bytes = len(packet.data) if size_bytes is None else size_bytes
+            if size_bytes % 2:  # decoded, its odd byte would shift every later packet by one byte
+                self.corrupt_packet(f"{size_bytes} event bytes, not whole 16-bit EVT3 words", packet.seq)
+                continue
+            if self._windower is None and self.event_size is None and packet.size is not None:
+                problem = sensor_size_problem(packet.size)
+                if problem:  # the size is needed now, and this packet's header cannot give it
+                    self.corrupt_packet(f"its header gives a {problem}", packet.seq)
+                    continue
             self._count_seq(packet.seq)
             if self._windower is None:
                 self._make_windower(packet.size)
@@ -299,9 +346,7 @@ class Synchronizer:
             if self._last_packet_stamp_ns is not None and t_host_ns < self._last_packet_stamp_ns:
                 self.counts["packet_stamps_backwards"] += 1
             self._last_packet_stamp_ns = t_host_ns
-            sample = self._packets_decoded % CLOCK_SAMPLE_PACKETS == 0
-            self._packets_decoded += 1
-            if sample:
+            if self._clock_sample(t_host_ns):
                 self._decode(chunk, packet.seq)
                 chunk = []
                 assert self._windower is not None
@@ -311,19 +356,34 @@ class Synchronizer:
                     if self._windower.time_us is not None:
                         self._add_clock_pair(self._windower.time_us, t_host_ns, packet.seq)
                     else:
-                        self._packets_decoded = 0  # sample again at the next packet
+                        self._sample_stamp_ns = None  # sample again at the next packet
                     continue
                 self._add_clock_pair(self._windower.time_us, t_host_ns, packet.seq)
             chunk.append(packet.data)
         self._decode(chunk, packets[-1].seq if packets else None)
         return self._advance()
 
+    def _clock_sample(self, t_host_ns: int) -> bool:
+        """Whether the packet stamped ``t_host_ns`` gives the clock map its next pair."""
+        if self._sample_stamp_ns is not None:
+            self._packets_since_sample += 1
+            if (
+                self._packets_since_sample < CLOCK_SAMPLE_PACKETS
+                and t_host_ns - self._sample_stamp_ns < CLOCK_SAMPLE_NS
+            ):
+                return False
+        self._packets_since_sample = 0
+        self._sample_stamp_ns = t_host_ns
+        return True
+
     def _count_seq(self, seq: int | None) -> None:
         if seq is None:
             return
         if self._last_seq is not None:
             gap = int(seq) - self._last_seq - 1
-            if gap > 0:
+            if gap > _MAX_SEQ_GAP:  # more than an hour of packets: a corrupt seq, not lost packets
+                self.counts["event_packet_seq_jumps"] += 1
+            elif gap > 0:
                 self.counts["event_packets_missing"] += gap
             elif gap < 0:
                 self.counts["event_packet_seq_backwards"] += 1
@@ -331,7 +391,7 @@ class Synchronizer:
 
     def _make_windower(self, size: tuple[int, int] | None) -> None:
         if self.event_size is None:
-            if size is None or size[0] <= 0 or size[1] <= 0:
+            if size is None:
                 msg = "the event sensor size is unknown (no sidecar, and the packets give none)"
                 raise SyncError(msg)
             self.event_size = (int(size[0]), int(size[1]))
@@ -574,8 +634,10 @@ class Synchronizer:
             report["unknown_words"] = stats.unknown_words
         report["odometry_samples"] = self._odom.received
         report["odometry_out_of_order"] = self._odom.out_of_order
+        report["odometry_not_finite"] = self._odom.not_finite
         report["command_samples"] = self._cmd.received
         report["command_out_of_order"] = self._cmd.out_of_order
+        report["command_not_finite"] = self._cmd.not_finite
         report["clock_resets"] = self._clock.resets
         if self._clock.ready:
             fit = self._clock.fit
