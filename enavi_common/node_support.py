@@ -9,6 +9,13 @@ description and constraints in the descriptor), reads the values given on the co
 params file, checks their types and builds the dataclass. The cores that own such dataclasses
 never import rclpy; neither does this module at import time.
 
+Three shapes beyond a plain field: :func:`parameter_map` makes one field (a mapping) of several
+parameters ``<field>.<key>`` (the recorder's ``topics.<role>``); a dataclass with a
+``PARAMETER_PREFIX`` class variable (e.g. ``"episode."``) has its parameters named with that prefix;
+``parameter(..., read_only=False)`` may be changed while the node runs (the node reads it again
+with :func:`read_config` when it uses it). A string-array parameter whose default is empty is
+declared with its type, so that a params file or ``-p`` may set it later.
+
 Types are checked here rather than by rclpy: a float parameter accepts an integer (``1`` in a YAML
 file means ``1.0``), and every wrong type gets the same one-line refusal instead of rclpy's
 exception.
@@ -28,8 +35,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import signal
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from enavi_common.cli import EnaviError
@@ -39,10 +47,13 @@ if TYPE_CHECKING:
 
 __all__ = [
     "check_parameters",
+    "config_from_values",
     "constraints_text",
     "declare_config",
     "parameter",
     "parameter_help",
+    "parameter_map",
+    "read_config",
     "run_node",
 ]
 
@@ -59,6 +70,7 @@ def parameter(
     maximum: float | None = None,
     greater_than: float | None = None,
     choices: Sequence[str] | None = None,
+    read_only: bool = True,
 ) -> Any:
     """A dataclass field that is also a ROS parameter.
 
@@ -70,6 +82,7 @@ def parameter(
         maximum: largest allowed value (inclusive), for numbers.
         greater_than: exclusive lower bound, for numbers.
         choices: the allowed values, for strings.
+        read_only: False for a parameter that may be changed while the node runs.
 
     Returns:
         A ``dataclasses.field`` carrying the description and constraints in its metadata.
@@ -80,8 +93,57 @@ def parameter(
         "maximum": maximum,
         "greater_than": greater_than,
         "choices": tuple(choices) if choices is not None else None,
+        "read_only": read_only,
     }
     return dataclasses.field(default=default, metadata=metadata)
+
+
+def parameter_map(defaults: Mapping[str, str], description: str) -> Any:
+    """A dataclass field holding ``key -> string``, each entry its own parameter ``<field>.<key>``.
+
+    Args:
+        defaults: every key with its default value; the keys are the only parameters declared.
+        description: what one entry means; ``{key}`` is replaced by the entry's key.
+
+    Returns:
+        A ``dataclasses.field`` whose default is a fresh ``dict`` of ``defaults``.
+    """
+    entries = dict(defaults)
+    metadata = {"description": description, "entries": entries, "read_only": True}
+    return dataclasses.field(default_factory=lambda: dict(entries), metadata=metadata)
+
+
+@dataclasses.dataclass(frozen=True)
+class _RosParameter:
+    """One ROS parameter of a config dataclass: a field, or one entry of a :func:`parameter_map`."""
+
+    name: str
+    field: dataclasses.Field[Any]
+    key: str | None
+    default: Any
+    description: str
+    read_only: bool
+
+
+def _prefix(config_type: type[Any]) -> str:
+    return str(getattr(config_type, "PARAMETER_PREFIX", ""))
+
+
+def _ros_parameters(config_type: type[Any]) -> Iterator[_RosParameter]:
+    """Every ROS parameter of ``config_type``, in field order, with its full name."""
+    prefix = _prefix(config_type)
+    for field in dataclasses.fields(config_type):
+        meta = field.metadata
+        read_only = bool(meta.get("read_only", True))
+        if "entries" in meta:
+            for key, default in meta["entries"].items():
+                description = meta["description"].replace("{key}", key)
+                yield _RosParameter(
+                    f"{prefix}{field.name}.{key}", field, key, default, description, read_only
+                )
+        else:
+            description = meta.get("description", "")
+            yield _RosParameter(f"{prefix}{field.name}", field, None, field.default, description, read_only)
 
 
 def constraints_text(field: dataclasses.Field[Any]) -> str:
@@ -102,7 +164,8 @@ def constraints_text(field: dataclasses.Field[Any]) -> str:
 def check_parameters(config: Any, error: type[EnaviError]) -> None:
     """Refuse any field of ``config`` that is not finite or breaks its constraints.
 
-    Call it from the dataclass's ``__post_init__``; cross-field rules follow it there.
+    Call it from the dataclass's ``__post_init__``; cross-field rules follow it there. The names
+    in the refusals carry the dataclass's ``PARAMETER_PREFIX``.
 
     Args:
         config: a dataclass instance whose fields were made with :func:`parameter`.
@@ -111,11 +174,13 @@ def check_parameters(config: Any, error: type[EnaviError]) -> None:
     Raises:
         EnaviError: (as ``error``) ``parameter <name> = <value>: must be <constraint>``.
     """
+    prefix = _prefix(type(config))
     for field in dataclasses.fields(config):
         value = getattr(config, field.name)
         meta = field.metadata
+        name = prefix + field.name
         if isinstance(value, float) and not math.isfinite(value):
-            raise error(f"parameter {field.name} = {value!r}: must be a finite number")
+            raise error(f"parameter {name} = {value!r}: must be a finite number")
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             bounds_ok = (
                 (meta.get("greater_than") is None or value > meta["greater_than"])
@@ -123,9 +188,9 @@ def check_parameters(config: Any, error: type[EnaviError]) -> None:
                 and (meta.get("maximum") is None or value <= meta["maximum"])
             )
             if not bounds_ok:
-                raise error(f"parameter {field.name} = {value!r}: must be {constraints_text(field)}")
+                raise error(f"parameter {name} = {value!r}: must be {constraints_text(field)}")
         if meta.get("choices") is not None and value not in meta["choices"]:
-            raise error(f"parameter {field.name} = {value!r}: must be {constraints_text(field)}")
+            raise error(f"parameter {name} = {value!r}: must be {constraints_text(field)}")
 
 
 def _coerce(name: str, value: Any, default: Any, error: type[EnaviError]) -> Any:
@@ -156,44 +221,112 @@ def _coerce(name: str, value: Any, default: Any, error: type[EnaviError]) -> Any
     raise error(f"parameter {name} = {value!r}: must be {kind}")
 
 
+def config_from_values(
+    config_type: type[ConfigT], values: Mapping[str, Any], error: type[EnaviError]
+) -> ConfigT:
+    """Build ``config_type`` from parameter values by full name; names absent keep their defaults.
+
+    This is what a node does with the values it read (no ROS here): each value is checked against
+    its field's type (an integer is a fine float), then the dataclass checks the rest.
+
+    Args:
+        config_type: a frozen dataclass whose fields were made with :func:`parameter` or
+            :func:`parameter_map`.
+        values: parameter name (with the prefix, ``topics.<key>`` for map entries) -> value.
+        error: the package's error class.
+
+    Returns:
+        The validated configuration.
+
+    Raises:
+        EnaviError: (as ``error``) a name that is not a parameter of ``config_type``, a value of the
+            wrong type, or one the dataclass refuses.
+    """
+    parameters = {ros.name: ros for ros in _ros_parameters(config_type)}
+    fields: dict[str, Any] = {}
+    for name, value in values.items():
+        ros = parameters.get(name)
+        if ros is None:
+            raise error(f"parameter {name} = {value!r}: not a parameter of this node")
+        coerced = _coerce(name, value, ros.default, error)
+        if ros.key is None:
+            fields[ros.field.name] = coerced
+        else:
+            fields.setdefault(ros.field.name, dict(ros.field.metadata["entries"]))[ros.key] = coerced
+    return config_type(**fields)
+
+
 def declare_config(node: Node, config_type: type[ConfigT], error: type[EnaviError]) -> ConfigT:
-    """Declare every field of ``config_type`` as a read-only parameter of ``node`` and read it back.
+    """Declare every parameter of ``config_type`` on ``node`` and read it back.
+
+    Parameters are read-only unless their field says otherwise; each descriptor carries the
+    description and the constraints in words.
 
     Args:
         node: the node, before it creates anything that depends on its configuration.
-        config_type: a frozen dataclass whose fields were made with :func:`parameter`.
+        config_type: a frozen dataclass whose fields were made with :func:`parameter` or
+            :func:`parameter_map`.
         error: the package's error class, raised for a value of the wrong type or out of bounds.
 
     Returns:
         The validated configuration.
     """
     from rcl_interfaces.msg import ParameterDescriptor  # noqa: PLC0415 - rclpy only when running
+    from rclpy.exceptions import InvalidParameterTypeException  # noqa: PLC0415
+    from rclpy.parameter import Parameter  # noqa: PLC0415
 
-    values: dict[str, Any] = {}
-    for field in dataclasses.fields(config_type):  # type: ignore[arg-type]
-        default = field.default
+    for ros in _ros_parameters(config_type):
         descriptor = ParameterDescriptor(
-            description=field.metadata.get("description", ""),
-            additional_constraints=constraints_text(field),
-            read_only=True,
+            description=ros.description,
+            additional_constraints=constraints_text(ros.field),
+            read_only=ros.read_only,
             dynamic_typing=True,  # types are checked by _coerce, with a one-line refusal
         )
-        ros_default = list(default) if isinstance(default, tuple) else default
-        declared = node.declare_parameter(field.name, ros_default, descriptor)
-        values[field.name] = _coerce(field.name, declared.value, default, error)
-    return config_type(**values)
+        if ros.default == ():
+            # An empty list has no ROS type of its own: declare the type (unset reads as empty).
+            descriptor.dynamic_typing = False
+            try:
+                node.declare_parameter(ros.name, Parameter.Type.STRING_ARRAY, descriptor)
+            except InvalidParameterTypeException as failure:
+                # rclpy keeps the refused value only in its message: "... to '5' of type ...".
+                given = re.search(r" to '(.*)' of type ", str(failure))
+                shown = given.group(1) if given else "?"
+                raise error(f"parameter {ros.name} = {shown}: must be a list of strings") from None
+        else:
+            ros_default = list(ros.default) if isinstance(ros.default, tuple) else ros.default
+            node.declare_parameter(ros.name, ros_default, descriptor)
+    return read_config(node, config_type, error)
+
+
+def read_config(node: Node, config_type: type[ConfigT], error: type[EnaviError]) -> ConfigT:
+    """The current values of ``config_type``'s parameters (declared by :func:`declare_config`).
+
+    A node calls it again where it uses parameters that may change while it runs.
+    """
+    values = {ros.name: _current_value(node, ros) for ros in _ros_parameters(config_type)}
+    return config_from_values(config_type, values, error)
+
+
+def _current_value(node: Node, ros: _RosParameter) -> Any:
+    from rclpy.exceptions import ParameterUninitializedException  # noqa: PLC0415
+
+    try:
+        return node.get_parameter(ros.name).value
+    except ParameterUninitializedException:  # an empty string array nobody set
+        return ros.default
 
 
 def parameter_help(*config_types: type[Any]) -> str:
     """One line per parameter of the given config dataclasses: name, default, constraints, meaning."""
     lines = []
     for config_type in config_types:
-        for field in dataclasses.fields(config_type):
-            default = field.default
+        for ros in _ros_parameters(config_type):
+            default = ros.default
             shown = "[" + ", ".join(default) + "]" if isinstance(default, tuple) else repr(default)
-            constraint = constraints_text(field)
+            constraint = constraints_text(ros.field)
             limits = f" ({constraint})" if constraint else ""
-            lines.append(f"  {field.name} = {shown}{limits}: {field.metadata.get('description', '')}")
+            changeable = "" if ros.read_only else " (may be changed while the node runs)"
+            lines.append(f"  {ros.name} = {shown}{limits}: {ros.description}{changeable}")
     return "\n".join(lines)
 
 

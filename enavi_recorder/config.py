@@ -1,8 +1,12 @@
 """The recorder's configuration: which topics it records, how it writes them, what it watches.
 
-Everything here is plain Python (no rclpy): the node reads its ROS parameters into
-:class:`RecorderConfig` once, and the dataclass's ``__post_init__`` refuses a bad value with the
-parameter's name and the value, so the node exits before it records anything wrong.
+Everything here is plain Python (no rclpy). Both dataclasses are made of
+:func:`enavi_common.node_support.parameter` fields: that is where each parameter is declared, once
+(its default, meaning and bounds; ``enavi-recorder --help``, ``ros2 param describe`` and
+docs/REFERENCE.md show them from there). The node reads :class:`RecorderConfig` once and
+:class:`EpisodeInfo` (the ``episode.*`` parameters) at each episode start; their ``__post_init__``
+refuses a bad value with the parameter's name and the value, so the node exits before it records
+anything wrong.
 
 Topics are organised by *role*: each role has a default topic name, the message type eNavi
 expects on it, and what health checks apply to it. A role whose topic name is empty is not
@@ -12,11 +16,11 @@ recorded. ``extra_topics`` adds topics outside the roles (any type, recorded as 
 from __future__ import annotations
 
 import dataclasses
-import math
 import re
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
+from enavi_common.node_support import check_parameters, parameter, parameter_map
 from enavi_recorder.errors import RecorderError
 
 __all__ = [
@@ -119,49 +123,28 @@ class TopicSpec:
 class EpisodeInfo:
     """What the operator says about the next episode (the sidecar's descriptive fields).
 
-    Attributes:
-        map: where it is recorded (e.g. ``office_a``).
-        path: the person's route (``P1`` simple, ``P2``, ``P3``).
-        subject: who walks (``S1``, ``S2``).
-        lighting: ``normal`` or ``low``.
-        operator: who drives.
-        notes: free text.
-        calibration: true for a blinking-checkerboard calibration episode.
+    Each field is the parameter ``episode.<field>``, which may be changed between episodes
+    (``ros2 param set``): the node reads them at each start.
     """
 
-    map: str = "lab"
-    path: str = "P1"
-    subject: str = "S1"
-    lighting: str = "normal"
-    operator: str = ""
-    notes: str = ""
-    calibration: bool = False
+    PARAMETER_PREFIX: ClassVar[str] = "episode."
+
+    map: str = parameter("lab", "where the episode is recorded (part of its folder name)", read_only=False)
+    path: str = parameter("P1", "the person's route: P1 (simple), P2, P3", read_only=False)
+    subject: str = parameter("S1", "who walks", read_only=False)
+    lighting: str = parameter("normal", "the lighting condition", choices=LIGHTINGS, read_only=False)
+    operator: str = parameter("", "who drives", read_only=False)
+    notes: str = parameter("", "free text for the sidecar", read_only=False)
+    calibration: bool = parameter(False, "a blinking-checkerboard calibration episode", read_only=False)
 
     def __post_init__(self) -> None:
         """Refuse names that cannot be part of an episode folder name."""
+        check_parameters(self, RecorderError)
         for name in ("map", "path", "subject"):
             value = getattr(self, name)
-            if not _TOKEN.match(value):
-                msg = f"episode.{name}={value!r}: use letters, digits, '_' or '.' only"
-                raise RecorderError(msg)
-        if self.lighting not in LIGHTINGS:
-            msg = f"episode.lighting={self.lighting!r}: expected one of {', '.join(LIGHTINGS)}"
-            raise RecorderError(msg)
-
-    @classmethod
-    def from_parameters(cls, values: Mapping[str, Any]) -> EpisodeInfo:
-        """Build it from ROS parameter values (``map`` ... ``calibration``), types checked.
-
-        Raises:
-            RecorderError: a value of the wrong type or unfit for a folder name.
-        """
-        defaults = cls()
-        return cls(
-            **{
-                name: _coerce(f"episode.{name}", value, getattr(defaults, name))
-                for name, value in values.items()
-            }
-        )
+            _require(
+                bool(_TOKEN.match(value)), f"episode.{name}", value, "use letters, digits, '_' or '.' only"
+            )
 
     @property
     def name_prefix(self) -> str:
@@ -169,121 +152,107 @@ class EpisodeInfo:
         return f"{self.map}-{self.path}-{self.subject}-{self.lighting}"
 
 
-def _coerce(name: str, value: object, default: object) -> Any:
-    """``value`` as the type of ``default`` (an integer is a fine float); refuse anything else."""
-    accepted: dict[type, tuple[type, ...]] = {bool: (bool,), float: (int, float), int: (int,), str: (str,)}
-    kind = type(default)
-    if kind is tuple:
-        if isinstance(value, (list, tuple)) and all(isinstance(item, str) for item in value):
-            return tuple(value)
-        expected = "a list of strings"
-    else:
-        if isinstance(value, accepted[kind]) and (kind is bool or not isinstance(value, bool)):
-            return float(value) if kind is float else value  # type: ignore[arg-type]
-        expected = kind.__name__
-    msg = f"{name}={value!r}: expected {expected}"
-    raise RecorderError(msg)
-
-
 def _require(condition: bool, name: str, value: object, reason: str) -> None:
     if not condition:
-        msg = f"{name}={value!r}: {reason}"
+        msg = f"parameter {name} = {value!r}: {reason}"
         raise RecorderError(msg)
 
 
 @dataclasses.dataclass(frozen=True)
 class RecorderConfig:
-    """The recorder's resolved configuration (one field per ROS parameter, same names).
+    """The recorder's resolved configuration: one field per ROS parameter, same names.
 
-    Attributes:
-        output_folder: root folder; each episode is a subfolder (a rosbag2 bag plus sidecar).
-        storage: ``mcap`` (default) or ``sqlite3``.
-        flush_interval_s: the bag is made durable at least this often: the open segment file is
-            closed (complete, indexed, fsynced when ``fsync``) and listed in ``metadata.yaml``.
-            A hard kill loses at most this much plus what waits in the writer queue.
-        fsync: fsync each finished segment and metadata file (survives power loss, not just a
-            killed process).
-        writer_queue_max_mb: messages waiting for the writer thread, at most this many MB; a
-            message that does not fit is dropped and counted per topic (never silently).
-        max_episode_duration_s: split episodes automatically after this long (0: never).
-        min_disk_free_mb: refuse to start, and end the open episode, below this much free space.
-        auto_start: start an episode as soon as the node is up.
-        tune_malloc: keep large buffers (images) on glibc's heap instead of fresh mmaps
-            (``mallopt``: mmap threshold 32 MB, trim threshold 1 GB): about half the writer's
-            CPU time, and no page faults on every new image while the page cache is full.
-        topics: role -> topic name (empty: role not recorded).
-        types: role -> expected message type.
-        extra_topics: further topics, ``/name`` or ``/name:pkg/msg/Type``.
-        subscription_depth: KeepLast depth of every subscription but the events'.
-        events_subscription_depth: KeepLast depth of the EventPacket subscription: 1000 packets
-            are four seconds of the EVK4's ~4 ms packets (one second at 1 kHz) the executor may
-            fall behind without losing any.
-        start_button: ``/joy`` button index that starts an episode (-1: none).
-        stop_button: ``/joy`` button index that stops the episode (-1: none).
-        expected_trigger_rate_hz: the camera trigger's rate (30 Hz on the robot).
-        trigger_rate_tolerance: warn when the measured rising-edge rate is off by more than
-            this fraction of the expected rate.
-        frame_latency_s: nominal delay from a rising edge's EventPacket stamp to its RGB frame's
-            stamp (exposure + readout + transfer); the recorder then follows the measured delay.
-            Frames pair with edges within half a trigger period of this delay.
-        quiet_timeout_s: a watched topic that had been flowing is reported quiet after this long.
-        status_rate_hz: rate of ``~/status`` and ``/diagnostics``.
-        discovery_period_s: how often the ROS graph is searched for configured topics.
-        warning_throttle_s: the same warning is logged at most once per this interval.
+    Each field's :func:`parameter` says what it means; what a line cannot say:
+
+    - ``flush_interval_s``: the open segment file is closed (complete, indexed, fsynced when
+      ``fsync``) and listed in ``metadata.yaml``; a hard kill loses at most this much plus what
+      waits in the writer queue (``writer_queue_max_mb``, whose overflow is counted per topic).
+    - ``tune_malloc``: ``mallopt`` with an mmap threshold of 32 MB and a trim threshold of 1 GB:
+      about half the writer's CPU time, and no page faults on every new image while the page
+      cache is full.
+    - ``topics``/``types``: one parameter per role (``topics.events``, ``types.events``, ...);
+      an empty topic switches the role off.
+    - ``events_subscription_depth``: 1000 packets are four seconds of the EVK4's ~4 ms packets
+      (one second at 1 kHz) the executor may fall behind without losing any.
+    - ``frame_latency_s``: exposure + readout + transfer; the recorder then follows the measured
+      delay, and frames pair with edges within half a trigger period of it.
     """
 
-    output_folder: str = "~/enavi_recordings"
-    storage: str = "mcap"
-    flush_interval_s: float = 1.0
-    fsync: bool = True
-    writer_queue_max_mb: float = 512.0
-    max_episode_duration_s: float = 0.0
-    min_disk_free_mb: float = 2048.0
-    auto_start: bool = False
-    tune_malloc: bool = True
-    topics: Mapping[str, str] = dataclasses.field(
-        default_factory=lambda: {role.role: role.default_topic for role in ROLES}
+    output_folder: str = parameter(
+        "~/enavi_recordings", "root folder; one subfolder (bag + sidecar) per episode"
     )
-    types: Mapping[str, str] = dataclasses.field(
-        default_factory=lambda: {role.role: role.default_type for role in ROLES}
+    storage: str = parameter("mcap", "rosbag2 storage plugin", choices=STORAGES)
+    flush_interval_s: float = parameter(
+        1.0,
+        "the bag is made durable and readable at least this often (a hard kill loses at most this), s",
+        minimum=0.05,
+        maximum=600.0,
     )
-    extra_topics: tuple[str, ...] = ()
-    subscription_depth: int = 100
-    events_subscription_depth: int = 1000
-    start_button: int = -1
-    stop_button: int = -1
-    expected_trigger_rate_hz: float = 30.0
-    trigger_rate_tolerance: float = 0.1
-    frame_latency_s: float = 0.025
-    quiet_timeout_s: float = 1.0
-    status_rate_hz: float = 1.0
-    discovery_period_s: float = 0.5
-    warning_throttle_s: float = 5.0
+    fsync: bool = parameter(True, "fsync finished segments, metadata.yaml and the sidecar")
+    writer_queue_max_mb: float = parameter(
+        512.0,
+        "bound of the writer queue, MB; messages that do not fit are counted as dropped",
+        minimum=1.0,
+        maximum=65536.0,
+    )
+    max_episode_duration_s: float = parameter(
+        0.0, "split episodes automatically after this long, s (0: never)", minimum=0.0, maximum=86400.0
+    )
+    min_disk_free_mb: float = parameter(
+        2048.0,
+        "refuse to start (and end the open episode) below this much free disk, MB",
+        minimum=0.0,
+        maximum=1e9,
+    )
+    auto_start: bool = parameter(False, "start an episode as soon as the node is up")
+    tune_malloc: bool = parameter(True, "keep large buffers on glibc's heap (mallopt): less CPU per image")
+    topics: Mapping[str, str] = parameter_map(
+        {role.role: role.default_topic for role in ROLES}, "topic of the {key} role ('': off)"
+    )
+    types: Mapping[str, str] = parameter_map(
+        {role.role: role.default_type for role in ROLES}, "expected type of the {key} role"
+    )
+    extra_topics: tuple[str, ...] = parameter((), "further topics to record: /name or /name:pkg/msg/Type")
+    subscription_depth: int = parameter(
+        100, "KeepLast depth of every subscription but the events'", minimum=1, maximum=100000
+    )
+    events_subscription_depth: int = parameter(
+        1000, "KeepLast depth of the EventPacket subscription", minimum=1, maximum=100000
+    )
+    start_button: int = parameter(-1, "/joy button index that starts an episode (-1: none)", minimum=-1)
+    stop_button: int = parameter(-1, "/joy button index that stops the episode (-1: none)", minimum=-1)
+    expected_trigger_rate_hz: float = parameter(
+        30.0, "the camera trigger rate, Hz", minimum=0.1, maximum=10000.0
+    )
+    trigger_rate_tolerance: float = parameter(
+        0.1,
+        "warn when the rising-edge rate is off by more than this fraction",
+        minimum=0.0,
+        maximum=1.0,
+    )
+    frame_latency_s: float = parameter(
+        0.025,
+        "nominal delay from a rising edge's EventPacket stamp to its RGB frame's stamp (then measured), s",
+        minimum=0.0,
+        maximum=10.0,
+    )
+    quiet_timeout_s: float = parameter(
+        1.0, "a sensor or odometry topic silent for this long is reported, s", minimum=0.05, maximum=3600.0
+    )
+    status_rate_hz: float = parameter(
+        1.0, "rate of ~/status and /diagnostics, Hz", minimum=0.05, maximum=100.0
+    )
+    discovery_period_s: float = parameter(
+        0.5, "how often the graph is searched for configured topics, s", minimum=0.05, maximum=60.0
+    )
+    warning_throttle_s: float = parameter(
+        5.0, "the same warning is logged at most once per this interval, s", minimum=0.0, maximum=3600.0
+    )
 
     def __post_init__(self) -> None:
         """Fail fast, naming the parameter and its value."""
+        check_parameters(self, RecorderError)
         _require(bool(self.output_folder), "output_folder", self.output_folder, "must not be empty")
-        _require(self.storage in STORAGES, "storage", self.storage, f"expected one of {STORAGES}")
-        for name, low, high in (
-            ("flush_interval_s", 0.05, 600.0),
-            ("writer_queue_max_mb", 1.0, 65536.0),
-            ("max_episode_duration_s", 0.0, 86400.0),
-            ("min_disk_free_mb", 0.0, 1e9),
-            ("expected_trigger_rate_hz", 0.1, 10000.0),
-            ("trigger_rate_tolerance", 0.0, 1.0),
-            ("frame_latency_s", 0.0, 10.0),
-            ("quiet_timeout_s", 0.05, 3600.0),
-            ("status_rate_hz", 0.05, 100.0),
-            ("discovery_period_s", 0.05, 60.0),
-            ("warning_throttle_s", 0.0, 3600.0),
-        ):
-            value = getattr(self, name)
-            _require(math.isfinite(value) and low <= value <= high, name, value, f"expected {low}..{high}")
-        for name in ("subscription_depth", "events_subscription_depth"):
-            value = getattr(self, name)
-            _require(1 <= value <= 100000, name, value, "expected 1..100000")
-        for name in ("start_button", "stop_button"):
-            _require(getattr(self, name) >= -1, name, getattr(self, name), "expected -1 (none) or >= 0")
         _require(
             self.start_button < 0 or self.start_button != self.stop_button,
             "stop_button",
@@ -309,41 +278,6 @@ class RecorderConfig:
         names = [spec.topic for spec in self.topic_specs()]
         duplicates = sorted({name for name in names if names.count(name) > 1})
         _require(not duplicates, "topics", duplicates, "a topic is configured twice")
-
-    @classmethod
-    def from_parameters(cls, values: Mapping[str, Any]) -> RecorderConfig:
-        """Build the configuration from flat ROS parameter values (``topics.events`` etc.).
-
-        Args:
-            values: parameter name -> value; names absent keep their defaults.
-
-        Returns:
-            The validated configuration.
-
-        Raises:
-            RecorderError: an unknown parameter name or a bad value.
-        """
-        defaults = {
-            field.name: field.default
-            for field in dataclasses.fields(cls)
-            if field.name not in ("topics", "types", "extra_topics")
-        }
-        defaults["extra_topics"] = ()
-        kwargs: dict[str, Any] = {}
-        topics = {role.role: role.default_topic for role in ROLES}
-        types = {role.role: role.default_type for role in ROLES}
-        for name, value in values.items():
-            group, _, role = name.partition(".")
-            if group == "topics" and role:
-                topics[role] = _coerce(name, value, "")
-            elif group == "types" and role:
-                types[role] = _coerce(name, value, "")
-            elif name in defaults:
-                kwargs[name] = _coerce(name, value, defaults[name])
-            else:
-                msg = f"{name}={value!r}: not a recorder parameter"
-                raise RecorderError(msg)
-        return cls(topics=topics, types=types, **kwargs)
 
     def topic_specs(self) -> list[TopicSpec]:
         """Every topic to record: the enabled roles, then the extra topics."""

@@ -44,24 +44,17 @@ from typing import TYPE_CHECKING, Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from enavi_msgs.msg import RecorderStatus, TopicStatus, TriggerEvent
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-    ParameterUninitializedException,
-)
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Joy
 from std_srvs.srv import Trigger
 
 from enavi_common.cli import command
-from enavi_common.node_support import run_node
+from enavi_common.node_support import declare_config, parameter_help, read_config, run_node
 from enavi_msgs_py import typestore
 from enavi_recorder.cdr import CdrError, parse_event_packet, parse_image_info
-from enavi_recorder.config import EVENTS, IMAGE, ROLES, EpisodeInfo, RecorderConfig, TopicSpec
+from enavi_recorder.config import EVENTS, IMAGE, EpisodeInfo, RecorderConfig, TopicSpec
 from enavi_recorder.episode import (
     STATUS_COMPLETE,
     STATUS_INTERRUPTED,
@@ -105,110 +98,6 @@ def _shortened(text: str, limit: int = 40) -> str:
 def _uint64(count: int) -> int:
     """A count as a uint64 status field holds it (saturated; never negative)."""
     return max(0, min(UINT64_MAX, int(count)))
-
-
-def _float_range(low: float, high: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-
-
-def _int_range(low: int, high: int) -> list[IntegerRange]:
-    return [IntegerRange(from_value=low, to_value=high, step=1)]
-
-
-# name -> (default, description, ranges); read once, read-only.
-_PARAMETERS: dict[str, tuple[Any, str, dict[str, Any]]] = {
-    "output_folder": ("~/enavi_recordings", "root folder; one subfolder (bag + sidecar) per episode", {}),
-    "storage": ("mcap", "rosbag2 storage: mcap or sqlite3", {}),
-    "flush_interval_s": (
-        1.0,
-        "the bag is made durable and readable at least this often (a hard kill loses at most this)",
-        {"floating_point_range": _float_range(0.05, 600.0)},
-    ),
-    "fsync": (True, "fsync finished segments, metadata.yaml and the sidecar", {}),
-    "writer_queue_max_mb": (
-        512.0,
-        "bound of the writer queue; messages that do not fit are counted as dropped",
-        {"floating_point_range": _float_range(1.0, 65536.0)},
-    ),
-    "max_episode_duration_s": (
-        0.0,
-        "split episodes automatically after this long (0: never)",
-        {"floating_point_range": _float_range(0.0, 86400.0)},
-    ),
-    "min_disk_free_mb": (
-        2048.0,
-        "refuse to start (and end the open episode) below this much free disk",
-        {"floating_point_range": _float_range(0.0, 1e9)},
-    ),
-    "auto_start": (False, "start an episode as soon as the node is up", {}),
-    "tune_malloc": (True, "keep large buffers on glibc's heap (mallopt): less CPU per image", {}),
-    "extra_topics": ([], "further topics to record: /name or /name:pkg/msg/Type", {}),
-    "events_subscription_depth": (
-        1000,
-        "KeepLast depth of the EventPacket subscription",
-        {"integer_range": _int_range(1, 100000)},
-    ),
-    "subscription_depth": (
-        100,
-        "KeepLast depth of every subscription",
-        {"integer_range": _int_range(1, 100000)},
-    ),
-    "start_button": (-1, "/joy button index that starts an episode (-1: none)", {}),
-    "stop_button": (-1, "/joy button index that stops the episode (-1: none)", {}),
-    "expected_trigger_rate_hz": (
-        30.0,
-        "the camera trigger rate",
-        {"floating_point_range": _float_range(0.1, 10000.0)},
-    ),
-    "trigger_rate_tolerance": (
-        0.1,
-        "warn when the rising-edge rate is off by more than this fraction",
-        {"floating_point_range": _float_range(0.0, 1.0)},
-    ),
-    "frame_latency_s": (
-        0.025,
-        "nominal delay from a rising edge's EventPacket stamp to its RGB frame's stamp (then measured)",
-        {"floating_point_range": _float_range(0.0, 10.0)},
-    ),
-    "quiet_timeout_s": (
-        1.0,
-        "a sensor or odometry topic silent for this long is reported",
-        {"floating_point_range": _float_range(0.05, 3600.0)},
-    ),
-    "status_rate_hz": (
-        1.0,
-        "rate of ~/status and /diagnostics",
-        {"floating_point_range": _float_range(0.05, 100.0)},
-    ),
-    "discovery_period_s": (
-        0.5,
-        "how often the graph is searched for configured topics",
-        {"floating_point_range": _float_range(0.05, 60.0)},
-    ),
-    "warning_throttle_s": (
-        5.0,
-        "the same warning is logged at most once per this interval",
-        {"floating_point_range": _float_range(0.0, 3600.0)},
-    ),
-}
-for _role in ROLES:
-    _PARAMETERS[f"topics.{_role.role}"] = (
-        _role.default_topic,
-        f"topic of the {_role.role} role ('' : off)",
-        {},
-    )
-    _PARAMETERS[f"types.{_role.role}"] = (_role.default_type, f"expected type of the {_role.role} role", {})
-
-# Episode description: read at each start (may be changed between episodes with `ros2 param set`).
-_EPISODE_PARAMETERS: dict[str, tuple[Any, str]] = {
-    "episode.map": ("lab", "where the episode is recorded (part of its folder name)"),
-    "episode.path": ("P1", "the person's route: P1 (simple), P2, P3"),
-    "episode.subject": ("S1", "who walks"),
-    "episode.lighting": ("normal", "normal or low"),
-    "episode.operator": ("", "who drives"),
-    "episode.notes": ("", "free text for the sidecar"),
-    "episode.calibration": (False, "a blinking-checkerboard calibration episode"),
-}
 
 
 def _import_message_class(type_name: str) -> Any:
@@ -256,10 +145,8 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
-        values = {name: self._parameter_value(name) for name in _PARAMETERS}
-        self.config = RecorderConfig.from_parameters(values)
-        self._episode_info()  # validate the episode description now, not at the first start
+        self.config = declare_config(self, RecorderConfig, RecorderError)
+        declare_config(self, EpisodeInfo, RecorderError)  # the episode description, checked now too
         config = self.config
         if config.tune_malloc and not tune_malloc():
             self.get_logger().warning("tune_malloc: mallopt is not available here (not glibc); left as is")
@@ -318,39 +205,9 @@ class RecorderNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> None:
-        try:
-            self._declare_each_parameter()
-        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
-            # rclpy's own range check (the descriptors' ranges): one line, like ours.
-            raise RecorderError(str(error).split(": ", 1)[-1].rsplit(": ", 1)[0]) from None
-
-    def _declare_each_parameter(self) -> None:
-        for name, (default, description, ranges) in _PARAMETERS.items():
-            # Types are checked by RecorderConfig (a YAML "1" for a float is 1.0, not a crash).
-            descriptor = ParameterDescriptor(
-                description=description, read_only=True, dynamic_typing=True, **ranges
-            )
-            if isinstance(default, list):
-                # An empty list has no ROS type of its own: declare the type, unset means [].
-                descriptor.dynamic_typing = False
-                self.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
-            else:
-                self.declare_parameter(name, default, descriptor)
-        for name, (default, description) in _EPISODE_PARAMETERS.items():
-            self.declare_parameter(
-                name, default, ParameterDescriptor(description=description, dynamic_typing=True)
-            )
-
-    def _parameter_value(self, name: str) -> Any:
-        try:
-            return self.get_parameter(name).value
-        except ParameterUninitializedException:
-            return _PARAMETERS[name][0]
-
     def _episode_info(self) -> EpisodeInfo:
-        values = {name.split(".", 1)[1]: self.get_parameter(name).value for name in _EPISODE_PARAMETERS}
-        return EpisodeInfo.from_parameters(values)
+        """The ``episode.*`` parameters as they are now (they may change between episodes)."""
+        return read_config(self, EpisodeInfo, RecorderError)
 
     @staticmethod
     def _own_offered_qos(profile: QoSProfile) -> Qos:
@@ -853,20 +710,6 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-def parameter_usage() -> str:
-    """One line per parameter: name, default, bounds, meaning (what ``enavi-recorder --help`` prints)."""
-    lines = []
-    for name, (default, description, ranges) in _PARAMETERS.items():
-        bounds = [r for key in ("floating_point_range", "integer_range") for r in ranges.get(key, [])]
-        limits = f" (>= {bounds[0].from_value:g} and <= {bounds[0].to_value:g})" if bounds else ""
-        lines.append(f"  {name} = {default!r}{limits}: {description}")
-    lines += [
-        f"  {name} = {default!r}: {description} (may be set between episodes)"
-        for name, (default, description) in _EPISODE_PARAMETERS.items()
-    ]
-    return "\n".join(lines)
-
-
 @command("enavi-recorder")
 def main(args: list[str] | None = None) -> int:
     """Run the recorder node until SIGINT or SIGTERM, which end the episode cleanly.
@@ -874,4 +717,10 @@ def main(args: list[str] | None = None) -> int:
     :func:`enavi_common.node_support.run_node` keeps the context valid until the episode is closed
     (so the closing messages still reach ``/rosout``) and ignores further signals meanwhile.
     """
-    return run_node(RecorderNode, args, prog="enavi-recorder", usage=parameter_usage(), error=RecorderError)
+    return run_node(
+        RecorderNode,
+        args,
+        prog="enavi-recorder",
+        usage=parameter_help(RecorderConfig, EpisodeInfo),
+        error=RecorderError,
+    )

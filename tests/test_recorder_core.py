@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader
 
+from enavi_common.node_support import config_from_values
 from enavi_msgs_py import typestore
 from enavi_recorder.bag import STAGING_FOLDER, SegmentedBagWriter
 from enavi_recorder.cdr import CdrError, parse_event_packet, parse_image_info
@@ -22,6 +24,12 @@ from enavi_recorder.health import MAX_SEQ_GAP, UINT64_MAX, FrameTriggerMatcher, 
 from enavi_recorder.qos import subscription_qos
 from enavi_recorder.triggers import TriggerEdge
 from enavi_recorder.writer import EpisodeWriter
+
+
+def recorder_config(values: dict[str, Any]) -> RecorderConfig:
+    """The configuration the node builds from these parameter values."""
+    return config_from_values(RecorderConfig, values, RecorderError)
+
 
 INFINITE = QosTime(9223372036, 854775807)
 BEST_EFFORT = Qos(
@@ -57,30 +65,30 @@ def _read_strings(folder: Path) -> list[str]:
 @pytest.mark.parametrize(
     ("values", "named"),
     [
-        ({"storage": "zip"}, "storage='zip'"),
-        ({"flush_interval_s": 0.0}, "flush_interval_s=0.0"),
-        ({"topics.events": "events"}, "topics.events='events'"),
-        ({"types.odom": "Odometry"}, "types.odom='Odometry'"),
+        ({"storage": "zip"}, "parameter storage = 'zip'"),
+        ({"flush_interval_s": 0.0}, "parameter flush_interval_s = 0.0"),
+        ({"topics.events": "events"}, "parameter topics.events = 'events'"),
+        ({"types.odom": "Odometry"}, "parameter types.odom = 'Odometry'"),
         ({"topics.odom": "/image_raw"}, "a topic is configured twice"),
-        ({"extra_topics": ["/x:bad"]}, "extra_topics='/x:bad'"),
-        ({"start_button": 3, "stop_button": 3}, "stop_button=3"),
-        ({"warp_speed": 9}, "warp_speed=9: not a recorder parameter"),
-        ({"storage": 5}, "storage=5: expected str"),
-        ({"fsync": 1}, "fsync=1: expected bool"),
-        ({"subscription_depth": 10.5}, "subscription_depth=10.5: expected int"),
+        ({"extra_topics": ["/x:bad"]}, "parameter extra_topics = '/x:bad'"),
+        ({"start_button": 3, "stop_button": 3}, "parameter stop_button = 3"),
+        ({"warp_speed": 9}, "parameter warp_speed = 9: not a parameter of this node"),
+        ({"storage": 5}, "parameter storage = 5: must be a string"),
+        ({"fsync": 1}, "parameter fsync = 1: must be true or false"),
+        ({"subscription_depth": 10.5}, "parameter subscription_depth = 10.5: must be an integer"),
     ],
 )
 def test_config_refuses_bad_values_naming_the_parameter(values: dict, named: str) -> None:
     with pytest.raises(RecorderError, match=named.replace("(", r"\(").replace("[", r"\[")):
-        RecorderConfig.from_parameters(values)
+        recorder_config(values)
 
 
 def test_config_takes_an_integer_for_a_float() -> None:
-    assert RecorderConfig.from_parameters({"flush_interval_s": 2}).flush_interval_s == 2.0
+    assert recorder_config({"flush_interval_s": 2}).flush_interval_s == 2.0
 
 
 def test_config_roles_and_extra_topics() -> None:
-    config = RecorderConfig.from_parameters(
+    config = recorder_config(
         {"topics.joy": "", "extra_topics": ["/battery:sensor_msgs/msg/BatteryState", "/any"]}
     )
     specs = {spec.key: spec for spec in config.topic_specs()}
@@ -272,7 +280,7 @@ def test_matcher_judges_streams_that_stop() -> None:
 
 
 def test_health_warns_about_missing_triggers_seq_gaps_and_quiet_topics() -> None:
-    config = RecorderConfig.from_parameters({"quiet_timeout_s": 0.5})
+    config = recorder_config({"quiet_timeout_s": 0.5})
     health = StreamHealth(config, now_s=0.0)
     for k in range(16):  # events without a single trigger edge, 3 packets lost
         health.on_message("events", 1000, now_s=0.1 * k)

@@ -526,8 +526,22 @@ def test_params_file_loads_and_every_key_is_declared(harness: Harness, tmp_path:
                 names += flatten(value, f"{prefix}{key}.") if isinstance(value, dict) else [prefix + key]
             return names
 
+        def flatten_values(tree: dict[str, Any]) -> list[Any]:
+            values = []
+            for value in tree.values():
+                values += flatten_values(value) if isinstance(value, dict) else [value]
+            return values
+
         undeclared = [name for name in flatten(keys) if not node.has_parameter(name)]
         assert undeclared == []
+        file_values = dict(zip(flatten(keys), flatten_values(keys), strict=True))
+        overridden = {"output_folder", "tune_malloc"}
+        not_read = {
+            name: value
+            for name, value in file_values.items()
+            if name not in overridden and node.get_parameter(name).value != value
+        }
+        assert not_read == {}
         assert node.config.storage == "mcap" and node.config.flush_interval_s == 1.0
     finally:
         node.destroy_node()
@@ -536,15 +550,20 @@ def test_params_file_loads_and_every_key_is_declared(harness: Harness, tmp_path:
 def test_a_bad_parameter_is_refused_with_its_name(harness: Harness, tmp_path: Path) -> None:
     from enavi_recorder.errors import RecorderError
 
-    with pytest.raises(RecorderError, match="storage='tape'"):
+    with pytest.raises(RecorderError, match="parameter storage = 'tape'"):
         harness.recorder(tmp_path, storage="tape")
-    with pytest.raises(RecorderError, match="storage=5: expected str"):
+    with pytest.raises(RecorderError, match="parameter storage = 5: must be a string"):
         harness.recorder(tmp_path, storage=5)
-    with pytest.raises(RecorderError, match="flush_interval_s out of range"):
+    with pytest.raises(RecorderError, match=r"parameter flush_interval_s = -1.0: must be >= 0.05 and <= 600"):
         harness.recorder(tmp_path, flush_interval_s=-1.0)
     assert harness.recorder(tmp_path, flush_interval_s=2).config.flush_interval_s == 2.0  # YAML "2"
-    with pytest.raises(RecorderError, match=r"episode\.lighting='dusk'"):
+    with pytest.raises(RecorderError, match=r"parameter episode\.lighting = 'dusk'"):
         harness.recorder(tmp_path, **{"episode.lighting": "dusk"})
+    with pytest.raises(RecorderError, match="parameter extra_topics = 5: must be a list of strings"):
+        harness.recorder(tmp_path, extra_topics=5)
+    extra = harness.recorder(tmp_path, extra_topics=["/battery:sensor_msgs/msg/BatteryState"])
+    assert extra.config.extra_topics == ("/battery:sensor_msgs/msg/BatteryState",)
+    assert harness.recorder(tmp_path).config.extra_topics == ()  # unset: none
 
 
 def _statuses(harness: Harness) -> list[Any]:
