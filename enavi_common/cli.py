@@ -40,6 +40,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 __all__ = [
     "EXIT_FAILURE",
@@ -52,6 +53,7 @@ __all__ = [
     "die_with_parent",
     "glob_escape",
     "positive_int",
+    "read_yaml_file",
     "remove_empty_folder",
     "remove_stale_partials",
     "write_failure",
@@ -195,6 +197,30 @@ def _try_creating_in(folder: Path, name: str) -> None:
 
 def _reason(error: OSError) -> str:
     return os.strerror(error.errno) if error.errno is not None else str(error)
+
+
+def read_yaml_file(path: Path | str, what: str, error: type[EnaviError]) -> Any:
+    """The YAML document in ``path``, or ``error`` in one line naming the file and the problem.
+
+    Args:
+        path: the file.
+        what: what the file holds, for the message (e.g. ``"the calibration"``).
+        error: the package's error class.
+
+    Returns:
+        The parsed document (``None`` for an empty file); its shape is the caller's to check.
+    """
+    import yaml  # noqa: PLC0415 - only the commands and nodes that read YAML pay for it
+
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as failure:
+        raise error(f"{path}: cannot read {what} ({failure.strerror or failure})") from failure
+    except UnicodeDecodeError as failure:
+        raise error(f"{path}: {what} is not UTF-8 text ({failure.reason})") from failure
+    except yaml.YAMLError as failure:
+        raise error(f"{path}: not valid YAML ({str(failure).splitlines()[0]})") from failure
 
 
 def check_output(final_path: Path | str, *, overwrite: bool = False) -> None:

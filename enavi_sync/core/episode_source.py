@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
 
+from enavi_common.cli import read_yaml_file
 from enavi_msgs_py import typestore
 from enavi_sync.codec.event_packet import parse_event_packet
 from enavi_sync.core.sync_params import SyncParams
@@ -118,11 +118,7 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
     sidecar = path / SIDECAR_FILE
     if not sidecar.is_file():
         return {}
-    try:
-        document = yaml.safe_load(sidecar.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as error:
-        msg = f"{sidecar}: unreadable episode sidecar ({str(error).splitlines()[0]})"
-        raise SyncError(msg) from error
+    document = read_yaml_file(sidecar, "the episode sidecar", SyncError)
     if not isinstance(document, dict) or document.get("format") != "enavi-episode-metadata":
         msg = f"{sidecar}: not an eNavi episode sidecar (format is not enavi-episode-metadata)"
         raise SyncError(msg)

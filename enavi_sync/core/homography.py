@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
-from enavi_common.cli import atomic_output
+from enavi_common.cli import atomic_output, read_yaml_file
 from enavi_sync.errors import SyncError
 
 __all__ = ["Calibration", "load_calibration", "save_calibration"]
@@ -97,14 +97,7 @@ def _size(value: Any, key: str, path: Path) -> tuple[int, int]:
 def load_calibration(path: Path | str) -> Calibration:
     """Read a calibration file; :class:`SyncError` naming the file and the problem if unusable."""
     path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as error:
-        msg = f"{path}: cannot read the calibration ({error.strerror or error})"
-        raise SyncError(msg) from error
-    except yaml.YAMLError as error:
-        msg = f"{path}: not valid YAML ({str(error).splitlines()[0]})"
-        raise SyncError(msg) from error
+    document = read_yaml_file(path, "the calibration", SyncError)
     if not isinstance(document, dict) or document.get("format") != FORMAT_NAME:
         msg = f"{path}: not an eNavi homography file (no 'format: {FORMAT_NAME}')"
         raise SyncError(msg)

@@ -14,8 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from enavi_common.cli import read_yaml_file
 from enavi_sync.errors import SyncError
 
 __all__ = [
@@ -268,14 +267,7 @@ def load_params_file(path: Path | str, *, ignore: tuple[str, ...] = NODE_PARAMET
         SyncError: the file is missing, not YAML, or holds an unknown or bad parameter.
     """
     path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as error:
-        msg = f"{path}: cannot read the sync parameters ({error.strerror or error})"
-        raise SyncError(msg) from error
-    except yaml.YAMLError as error:
-        msg = f"{path}: not valid YAML ({str(error).splitlines()[0]})"
-        raise SyncError(msg) from error
+    document = read_yaml_file(path, "the sync parameters", SyncError)
     if document is None:
         document = {}
     if not isinstance(document, dict):
