@@ -3,7 +3,8 @@
 A command is a :class:`Velocity` (REP-103: x forward, yaw left-positive); :data:`ZERO` stops the
 base. Commands are clipped to their speed limits with :func:`clamp_velocity` and changed at most
 at the acceleration limits with :func:`slew_velocity` (per axis :func:`slew`: a growing magnitude
-by the acceleration limit, a shrinking one by the deceleration limit). The ROS side (the command
+by the acceleration limit, a shrinking one by the deceleration limit); both drivers' configurations
+declare the four limits as parameters with :func:`acceleration_limit`. The ROS side (the command
 QoS, the Twist message, the last zero at shutdown) is :mod:`enavi_common.driving_node`.
 """
 
@@ -11,9 +12,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
-__all__ = ["ZERO", "AccelerationLimits", "Velocity", "clamp_velocity", "slew", "slew_velocity"]
+from enavi_common.node_support import parameter
+
+__all__ = [
+    "ACCELERATION_LIMIT_NAMES",
+    "ZERO",
+    "AccelerationLimits",
+    "Velocity",
+    "acceleration_limit",
+    "clamp_velocity",
+    "slew",
+    "slew_velocity",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +58,31 @@ class AccelerationLimits(Protocol):
     @property
     def max_angular_decel_rps2(self) -> float:
         """Largest decrease of |turn rate| while driving, rad/s^2."""
+
+
+_ACCELERATION_LIMITS = {
+    "max_linear_accel_mps2": "largest increase of |forward speed|, m/s^2",
+    "max_linear_decel_mps2": "largest decrease of |forward speed| while driving, m/s^2",
+    "max_angular_accel_rps2": "largest increase of |turn rate|, rad/s^2",
+    "max_angular_decel_rps2": "largest decrease of |turn rate| while driving, rad/s^2",
+}
+_LARGEST_LIMIT = 100.0  # per second squared; far beyond any base, small enough to catch a typo
+
+ACCELERATION_LIMIT_NAMES = tuple(_ACCELERATION_LIMITS)
+"""The four fields :class:`AccelerationLimits` reads, in the order the configurations list them."""
+
+
+def acceleration_limit(name: str, default: float) -> Any:
+    """The node parameter for one of the four acceleration limits (a dataclass field).
+
+    Args:
+        name: one of :data:`ACCELERATION_LIMIT_NAMES`, the field's own name.
+        default: the driver's default, in the field's unit.
+
+    Returns:
+        A :func:`enavi_common.node_support.parameter` field, > 0 and <= 100.
+    """
+    return parameter(default, _ACCELERATION_LIMITS[name], greater_than=0, maximum=_LARGEST_LIMIT)
 
 
 def slew(current: float, target: float, accel: float, decel: float, dt_s: float) -> float:

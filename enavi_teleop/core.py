@@ -36,7 +36,7 @@ import math
 from collections.abc import Sequence
 
 from enavi_common.cli import EnaviError
-from enavi_common.driving import ZERO, Velocity, slew_velocity
+from enavi_common.driving import ZERO, Velocity, acceleration_limit, slew_velocity
 from enavi_common.node_support import check_parameters, parameter
 
 __all__ = [
@@ -142,18 +142,10 @@ class TeleopConfig:
         0.1, "stick deflection (fraction of full) that reads as zero", minimum=0.0, maximum=0.9
     )
     expo: float = parameter(0.3, "expo curve: 0 linear, 1 cubic", minimum=0.0, maximum=1.0)
-    max_linear_accel_mps2: float = parameter(
-        0.6, "largest increase of |forward speed|, m/s^2", greater_than=0, maximum=100
-    )
-    max_linear_decel_mps2: float = parameter(
-        1.2, "largest decrease of |forward speed| while driving, m/s^2", greater_than=0, maximum=100
-    )
-    max_angular_accel_rps2: float = parameter(
-        4.0, "largest increase of |turn rate|, rad/s^2", greater_than=0, maximum=100
-    )
-    max_angular_decel_rps2: float = parameter(
-        6.0, "largest decrease of |turn rate| while driving, rad/s^2", greater_than=0, maximum=100
-    )
+    max_linear_accel_mps2: float = acceleration_limit("max_linear_accel_mps2", 0.6)
+    max_linear_decel_mps2: float = acceleration_limit("max_linear_decel_mps2", 1.2)
+    max_angular_accel_rps2: float = acceleration_limit("max_angular_accel_rps2", 4.0)
+    max_angular_decel_rps2: float = acceleration_limit("max_angular_decel_rps2", 6.0)
     start_episode_button: int = parameter(
         0, "button index that starts a recorder episode; -1: none", minimum=-1, maximum=_MAX_INDEX
     )

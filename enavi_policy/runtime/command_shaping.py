@@ -34,7 +34,7 @@ import dataclasses
 import enum
 
 from enavi_common.cli import EnaviError
-from enavi_common.driving import ZERO, Velocity, clamp_velocity, slew_velocity
+from enavi_common.driving import ZERO, Velocity, acceleration_limit, clamp_velocity, slew_velocity
 from enavi_common.node_support import check_parameters, parameter
 
 __all__ = [
@@ -71,18 +71,10 @@ class CommandConfig:
     )
     max_linear_mps: float = parameter(0.5, "largest |forward speed| sent, m/s", greater_than=0, maximum=2)
     max_angular_rps: float = parameter(1.5, "largest |turn rate| sent, rad/s", greater_than=0, maximum=6)
-    max_linear_accel_mps2: float = parameter(
-        0.8, "largest increase of |forward speed|, m/s^2", greater_than=0, maximum=100
-    )
-    max_linear_decel_mps2: float = parameter(
-        1.5, "largest decrease of |forward speed| while driving, m/s^2", greater_than=0, maximum=100
-    )
-    max_angular_accel_rps2: float = parameter(
-        4.0, "largest increase of |turn rate|, rad/s^2", greater_than=0, maximum=100
-    )
-    max_angular_decel_rps2: float = parameter(
-        6.0, "largest decrease of |turn rate| while driving, rad/s^2", greater_than=0, maximum=100
-    )
+    max_linear_accel_mps2: float = acceleration_limit("max_linear_accel_mps2", 0.8)
+    max_linear_decel_mps2: float = acceleration_limit("max_linear_decel_mps2", 1.5)
+    max_angular_accel_rps2: float = acceleration_limit("max_angular_accel_rps2", 4.0)
+    max_angular_decel_rps2: float = acceleration_limit("max_angular_decel_rps2", 6.0)
     smoothing_time_constant_s: float = parameter(
         0.0, "first-order low-pass on the actions, s; 0 switches it off", minimum=0, maximum=5
     )
