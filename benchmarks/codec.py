@@ -169,7 +169,8 @@ def _rows_for_stream(
     *,
     full_resolution: bool,
 ) -> list[_Row]:
-    from enavi_sync.codec.evt3 import Evt3Decoder, PixelMap  # noqa: PLC0415
+    from enavi_sync.codec.evt3 import Evt3Decoder  # noqa: PLC0415
+    from enavi_sync.codec.pixel_map import PixelMap  # noqa: PLC0415
 
     width, height = size
     whole = b"".join(packets)
@@ -263,7 +264,8 @@ def _cold_start_s(packet: bytes, width: int, height: int) -> tuple[float, float]
         "import time, sys\n"
         "t0 = time.perf_counter()\n"
         "import numpy as np\n"
-        "from enavi_sync.codec.evt3 import Evt3Decoder, PixelMap\n"
+        "from enavi_sync.codec.evt3 import Evt3Decoder\n"
+        "from enavi_sync.codec.pixel_map import PixelMap\n"
         "data = sys.stdin.buffer.read()\n"
         f"d = Evt3Decoder({width}, {height})\n"
         "d.feed(data); d.scan_triggers(data)\n"

@@ -12,7 +12,8 @@ SCRIPT = textwrap.dedent(
     """
     import resource
     import numpy as np
-    from enavi_sync.codec.evt3 import Evt3Decoder, PixelMap
+    from enavi_sync.codec.evt3 import Evt3Decoder
+    from enavi_sync.codec.pixel_map import PixelMap
 
     # Load the kernels before the limit, so that it bounds decoding alone.
     Evt3Decoder(64, 64).feed(np.array([0x8000, 0x0001, 0x2002], "<u2"))

@@ -16,8 +16,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder, PixelMap
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder
 from enavi_sync.codec.evt3_encoder import Evt3Encoder, encode_evt3, readout_order
+from enavi_sync.codec.pixel_map import PixelMap
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder, PixelMap
+from enavi_sync.codec.evt3 import CD_DTYPE, TRIGGER_DTYPE, Evt3Decoder
 from enavi_sync.codec.evt3_encoder import encode_evt3
+from enavi_sync.codec.pixel_map import PixelMap
 
 WIDTH, HEIGHT = 64, 48
 FULL = PixelMap.binned(WIDTH, HEIGHT, WIDTH, HEIGHT)

@@ -95,6 +95,8 @@ NAMES = {
     ("enavi_sync.codec.evt3", "Evt3Packet"): ("enavi_testing.evt3_streams", "Evt3Packet"),
     ("enavi_sync.codec.evt3", "Evt3Packetizer"): ("enavi_testing.evt3_streams", "Evt3Packetizer"),
     ("enavi_sync.codec.evt3", "split_packets"): ("enavi_testing.evt3_streams", "split_packets"),
+    ("enavi_sync.codec.evt3", "PixelMap"): ("enavi_sync.codec.pixel_map", "PixelMap"),
+    ("enavi_sync.codec.evt3", "MAX_SENSOR_SIZE"): ("enavi_sync.codec.pixel_map", "MAX_SENSOR_SIZE"),
     ("benchmarks.codec", "synthetic_stream"): ("enavi_testing.evt3_streams", "synthetic_stream"),
     ("benchmarks.codec", "cpu_model"): ("benchmarks.machine", "cpu_model"),
     ("benchmarks.sync", "BlockStream"): ("enavi_testing.evt3_streams", "BlockStream"),

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sync.codec.evt3 import TRIGGER_DTYPE, Evt3Decoder, PixelMap
+from enavi_sync.codec.evt3 import TRIGGER_DTYPE, Evt3Decoder
+from enavi_sync.codec.pixel_map import PixelMap
 from enavi_sync.formats.episode_file import EVENT_COUNT_MAX
 
 __all__ = ["EventWindow", "EventWindower", "pixel_map_for"]

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sync.codec.evt3 import MAX_SENSOR_SIZE
+from enavi_sync.codec.pixel_map import MAX_SENSOR_SIZE
 from enavi_sync.core.clock_map import ClockMap
 from enavi_sync.core.event_windows import EventWindow, EventWindower
 from enavi_sync.core.frame_matcher import FrameDecision, FrameMatcher
