@@ -68,6 +68,7 @@ from enavi_recorder.memory import tune_malloc
 from enavi_recorder.qos import offered_qos, subscription_qos
 from enavi_recorder.triggers import TriggerScanner
 from enavi_recorder.writer import EpisodeWriter
+from enavi_sync.codec.pixel_map import sensor_size_problem
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -87,7 +88,6 @@ STATUS_QOS = QoSProfile(
 )
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 _DRAIN_BATCH = 64  # messages taken per callback beyond the one the executor delivered
-_MAX_SENSOR_SIZE = 2048  # EVT 3.0 addresses x and y with 11 bits
 
 
 def _shortened(text: str, limit: int = 40) -> str:
@@ -493,10 +493,9 @@ class RecorderNode(Node):
         if packet.is_bigendian:
             self._health.on_corrupt_packet("is_bigendian is set; EVT3 words are little-endian")
             return
-        if not (0 < packet.width <= _MAX_SENSOR_SIZE and 0 < packet.height <= _MAX_SENSOR_SIZE):
-            self._health.on_corrupt_packet(
-                f"sensor size {packet.width}x{packet.height} outside 1..{_MAX_SENSOR_SIZE}"
-            )
+        size_problem = sensor_size_problem((packet.width, packet.height))
+        if size_problem is not None:
+            self._health.on_corrupt_packet(size_problem)
             return
         if len(packet.events) % 2:
             # Scanned, its odd byte would shift every later packet's words by one byte.

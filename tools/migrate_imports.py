@@ -97,6 +97,10 @@ NAMES = {
     ("enavi_sync.codec.evt3", "split_packets"): ("enavi_testing.evt3_streams", "split_packets"),
     ("enavi_sync.codec.evt3", "PixelMap"): ("enavi_sync.codec.pixel_map", "PixelMap"),
     ("enavi_sync.codec.evt3", "MAX_SENSOR_SIZE"): ("enavi_sync.codec.pixel_map", "MAX_SENSOR_SIZE"),
+    ("enavi_sync.core.synchronizer", "sensor_size_problem"): (
+        "enavi_sync.codec.pixel_map",
+        "sensor_size_problem",
+    ),
     ("benchmarks.codec", "synthetic_stream"): ("enavi_testing.evt3_streams", "synthetic_stream"),
     ("benchmarks.codec", "cpu_model"): ("benchmarks.machine", "cpu_model"),
     ("benchmarks.sync", "BlockStream"): ("enavi_testing.evt3_streams", "BlockStream"),

@@ -84,6 +84,7 @@ from enavi_policy.runtime.policy_runner import (
     image_to_array,
     load_runner,
 )
+from enavi_sync.codec.pixel_map import sensor_size_problem
 
 __all__ = ["PolicyAnswer", "PolicyNode", "PolicyNodeConfig", "main"]
 
@@ -99,15 +100,15 @@ TELEOP_STATE_QOS = QoSProfile(
 )
 """The teleop heartbeat, as this node reads it (compatible with teleop's transient_local offer)."""
 _WORKER_JOIN_TIMEOUT_S = 1.0
-_MAX_SENSOR_SIZE = 2048  # EVT 3.0 addresses x and y with 11 bits
 _PERCENTILES = (50, 90, 99)
 
 
 def _truth_problem(visible: bool, box: npt.NDArray[np.float64], event_size: tuple[int, int]) -> str:
     """Why a ``PersonTruth`` cannot be used ("" when it can): its sensor, or a visible box off it."""
+    size_problem = sensor_size_problem(event_size)
+    if size_problem is not None:
+        return f"event {size_problem}"
     width, height = event_size
-    if not (0 < width <= _MAX_SENSOR_SIZE and 0 < height <= _MAX_SENSOR_SIZE):
-        return f"event sensor {width}x{height} outside 1..{_MAX_SENSOR_SIZE}"
     xs, ys = box[0::2], box[1::2]
     inside = bool(np.isfinite(box).all() and xs.min() >= -1.0 and ys.min() >= -1.0)
     inside = inside and xs.max() <= width + 1.0 and ys.max() <= height + 1.0

@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from enavi_sync.codec import _evt3_decode as _dec
 
-__all__ = ["MAX_SENSOR_SIZE", "PixelMap", "sensor_size", "whole_number"]
+__all__ = ["MAX_SENSOR_SIZE", "PixelMap", "sensor_size", "sensor_size_problem", "whole_number"]
 
 MAX_SENSOR_SIZE: Final = 2048
 """Largest sensor width or height EVT 3.0 can address (11-bit x and y)."""
@@ -40,6 +40,18 @@ def sensor_size(width: Any, height: Any) -> tuple[int, int]:
         msg = f"sensor size {width}x{height} outside 1..{MAX_SENSOR_SIZE} (EVT 3.0 has 11-bit addresses)"
         raise ValueError(msg)
     return checked
+
+
+def sensor_size_problem(size: tuple[int, int]) -> str | None:
+    """Why ``size`` (width, height) cannot be an EVT 3.0 sensor's, or None when it can.
+
+    EVT 3.0 addresses x and y with 11 bits: each side is a whole number in 1..2048.
+    """
+    width, height = size
+    whole = all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in size)
+    if whole and 0 < width <= MAX_SENSOR_SIZE and 0 < height <= MAX_SENSOR_SIZE:
+        return None
+    return f"sensor size {width}x{height} outside 1..{MAX_SENSOR_SIZE}"
 
 
 class PixelMap:

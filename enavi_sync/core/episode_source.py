@@ -24,13 +24,13 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from enavi_common.cli import read_yaml_file
 from enavi_msgs_py import typestore
 from enavi_sync.codec.event_packet import parse_event_packet
+from enavi_sync.codec.pixel_map import sensor_size_problem
 from enavi_sync.core.sync_params import SyncParams
 from enavi_sync.core.synchronizer import (
     EventPacketIn,
     ImageData,
     SyncedFrame,
     Synchronizer,
-    sensor_size_problem,
 )
 from enavi_sync.errors import SyncError
 

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from enavi_sync.codec.pixel_map import MAX_SENSOR_SIZE
+from enavi_sync.codec.pixel_map import sensor_size_problem
 from enavi_sync.core.clock_map import ClockMap
 from enavi_sync.core.event_windows import EventWindow, EventWindower
 from enavi_sync.core.frame_matcher import FrameDecision, FrameMatcher
@@ -56,7 +56,6 @@ __all__ = [
     "ImageData",
     "SyncedFrame",
     "Synchronizer",
-    "sensor_size_problem",
 ]
 
 SYNC_TRIGGER = "trigger"
@@ -97,18 +96,6 @@ _COUNT_KEYS = (
 )
 _SEGMENT_MAX_US = 50_000
 _MAX_PENDING_FRAMES = 300
-
-
-def sensor_size_problem(size: tuple[int, int]) -> str | None:
-    """Why ``size`` (width, height) cannot be an EVT 3.0 sensor's, or None when it can.
-
-    EVT 3.0 addresses x and y with 11 bits: each side is a whole number in 1..2048.
-    """
-    width, height = size
-    whole = all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in size)
-    if whole and 0 < width <= MAX_SENSOR_SIZE and 0 < height <= MAX_SENSOR_SIZE:
-        return None
-    return f"sensor size {width}x{height} outside 1..{MAX_SENSOR_SIZE}"
 
 
 @dataclasses.dataclass(frozen=True)
