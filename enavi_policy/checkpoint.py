@@ -1,10 +1,10 @@
-"""Checkpoints of the ENP policies: safetensors + JSON, no pickles; and the authors' state_dicts.
+"""Checkpoints of the ENP policies: safetensors + JSON, no pickles.
 
 A checkpoint is a folder (docs/CONTRACTS.md, "Trained policies")::
 
     CKPT/
         model.safetensors     every weight of the model, BatchNorm statistics included
-        config.json           {"format": "enavi-policy", "format_version": 1, "software": ...,
+        config.json           {"format": "enavi-policy", "format_version": 2, "software": ...,
                                "model": PolicyConfig (modality, input size, action_scale,
                                preprocessing, architecture sizes)}
         train_config.json     TrainConfig of the run that produced it (absent for imports)
@@ -19,17 +19,20 @@ instead of ``OUT/best``.
 The resume state of a run (``OUT/last/``) is the same folder plus ``optimizer.safetensors`` (the
 optimiser's tensors and the RNG states) and ``trainer_state.json``.
 
-The authors' released checkpoints are plain PyTorch state_dicts; :func:`load_authors_state_dict`
-documents the layout it assumes and maps them onto :class:`~enavi_policy.modeling.ENPPolicy`.
-Foreign ``.pt`` files are only ever opened with ``torch.load(..., weights_only=True)``.
+Format version 2 is the authors' exact network (:mod:`enavi_policy.modeling`). Version 1
+checkpoints, of eNavi's earlier approximation of it (a ``classifier`` projection, no LayerNorm in the
+head, a one-slot ``pos`` for single-input variants), are refused with a one-line reason: their
+head cannot be rewritten into the new one without changing its actions, so they are retrained,
+not converted.
+
+The authors' released state_dicts (plain PyTorch files) are read and written by
+:mod:`enavi_policy.authors`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
-import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -39,7 +42,7 @@ import numpy.typing as npt
 import safetensors.torch
 import torch
 
-from enavi_policy.configuration import Modality, PolicyConfig, TrainConfig, software_version
+from enavi_policy.configuration import PolicyConfig, TrainConfig, software_version
 from enavi_policy.errors import PolicyError
 from enavi_policy.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
 from enavi_sync.cli import atomic_output
@@ -49,12 +52,11 @@ __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "METRICS_FILE",
+    "OLD_LAYOUT_VERSION",
     "TRAIN_CONFIG_FILE",
     "WEIGHTS_FILE",
-    "AuthorsLoadReport",
     "LoadedPolicy",
     "checkpoint_sha256",
-    "load_authors_state_dict",
     "load_model",
     "load_policy",
     "load_training_state",
@@ -62,10 +64,14 @@ __all__ = [
     "resolve_checkpoint",
     "save_checkpoint",
     "save_training_state",
+    "state_mismatches",
 ]
 
 FORMAT_NAME = "enavi-policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""The checkpoint format this eNavi writes and reads (2: the authors' exact network)."""
+OLD_LAYOUT_VERSION = 1
+"""The format of eNavi's earlier approximation of the network: refused, never converted."""
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 TRAIN_CONFIG_FILE = "train_config.json"
@@ -156,6 +162,13 @@ def read_policy_config(path: Path | str) -> PolicyConfig:
     if not isinstance(document, dict) or document.get("format") != FORMAT_NAME:
         msg = f"{config_path}: not an eNavi policy config (format {document.get('format')!r})"
         raise PolicyError(msg)
+    if document.get("format_version") == OLD_LAYOUT_VERSION:
+        msg = (
+            f"{config_path}: an eNavi policy of format version 1 (the old ENP layout: classifier "
+            "projection, no head LayerNorm), which this eNavi cannot run or convert without changing its "
+            "actions; retrain it with enavi-train"
+        )
+        raise PolicyError(msg)
     if document.get("format_version") != FORMAT_VERSION:
         msg = (
             f"{config_path}: policy format version {document.get('format_version')}, "
@@ -186,10 +199,12 @@ def checkpoint_sha256(path: Path | str) -> str:
     return digest.hexdigest()
 
 
-def _match_state(
-    model: torch.nn.Module, state: Mapping[str, torch.Tensor], source: str
-) -> dict[str, torch.Tensor]:
-    expected = model.state_dict()
+def state_mismatches(expected: Mapping[str, torch.Tensor], state: Mapping[str, torch.Tensor]) -> list[str]:
+    """How ``state`` fails to fit ``expected`` (a model's state_dict), as short phrases; [] if it fits.
+
+    E.g. ``["missing 2: a.weight, a.bias", "wrong shape 1: pos (1, 1, 128) (model (1, 2, 128))"]``
+    (at most four keys named per phrase).
+    """
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     wrong = sorted(
@@ -204,6 +219,13 @@ def _match_state(
         problems.append(f"unexpected {len(unexpected)}: {', '.join(unexpected[:4])}")
     if wrong:
         problems.append(f"wrong shape {len(wrong)}: {', '.join(wrong[:4])}")
+    return problems
+
+
+def _match_state(
+    model: torch.nn.Module, state: Mapping[str, torch.Tensor], source: str
+) -> dict[str, torch.Tensor]:
+    problems = state_mismatches(model.state_dict(), state)
     if problems:
         msg = f"{source}: weights do not fit the model its config describes ({'; '.join(problems)})"
         raise PolicyError(msg)
@@ -385,150 +407,3 @@ def load_training_state(
     if cuda_states and torch.cuda.is_available() and len(cuda_states) == torch.cuda.device_count():
         torch.cuda.set_rng_state_all(cuda_states)
     return dict(document["trainer"]), document.get("scaler")
-
-
-# --- the authors' state_dicts ------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class AuthorsLoadReport:
-    """What :func:`load_authors_state_dict` did with each key."""
-
-    modality: str
-    matched: list[str]
-    renamed: dict[str, str]
-    filled: list[str]
-
-
-_WRAPPER_KEYS = ("state_dict", "model_state_dict", "model")
-_PREFIXES = ("module.", "model.", "_orig_mod.")
-
-
-def _read_foreign(source: Path | str | Mapping[str, Any]) -> dict[str, torch.Tensor]:
-    if isinstance(source, Mapping):
-        loaded: Any = source
-        name = "state_dict"
-    else:
-        path = Path(source)
-        name = str(path)
-        if not path.is_file():
-            msg = f"{path}: no such file"
-            raise PolicyError(msg)
-        if path.suffix == ".safetensors":
-            loaded = safetensors.torch.load_file(str(path))
-        else:
-            try:
-                loaded = torch.load(path, map_location="cpu", weights_only=True)
-            except Exception as error:
-                reason = " ".join(str(error).split())[:200]
-                msg = f"{path}: not loadable with weights_only=True (not a plain state_dict?): {reason}"
-                raise PolicyError(msg) from error
-    for key in _WRAPPER_KEYS:
-        if isinstance(loaded, Mapping) and key in loaded and isinstance(loaded[key], Mapping):
-            loaded = loaded[key]
-    if not isinstance(loaded, Mapping) or not all(isinstance(v, torch.Tensor) for v in loaded.values()):
-        msg = f"{name}: not a state_dict of tensors"
-        raise PolicyError(msg)
-    state = {str(k): v for k, v in loaded.items()}
-    for prefix in _PREFIXES:
-        if state and all(k.startswith(prefix) for k in state):
-            state = {k.removeprefix(prefix): v for k, v in state.items()}
-    return state
-
-
-def _rename_authors_key(key: str) -> str:
-    """The model key an authors' key maps to (documented in :func:`load_authors_state_dict`)."""
-    for encoder in ("rgb_encoder", "evt_encoder"):
-        match = re.fullmatch(rf"{encoder}\.(?:classifier\.0|fc|proj|projection)\.(weight|bias)", key)
-        if match:
-            return f"{encoder}.classifier.{match.group(1)}"
-    if re.fullmatch(r"pos(_emb|_embed|_embedding|_embeddings|_encoding)?", key):
-        return "pos"
-    return key
-
-
-def load_authors_state_dict(
-    source: Path | str | Mapping[str, Any],
-    *,
-    action_scale: tuple[float, float],
-    input_size: tuple[int, int] = (180, 320),
-    strict: bool = True,
-) -> tuple[ENPPolicy, AuthorsLoadReport]:
-    """Build an :class:`ENPPolicy` from one of the authors' released state_dicts.
-
-    The assumed layout (the authors' model, with their module names):
-
-    - ``rgb_encoder.*`` / ``evt_encoder.*``: a torchvision MobileNetV3-Small each
-      (``features.*`` as torchvision names them, BatchNorm statistics included) whose
-      ``classifier`` is one ``Linear(576, D)`` giving the modality's token. The event encoder's
-      ``features.0.0.weight`` has 2 input channels. ``classifier.0.*``, ``fc.*``, ``proj.*`` and
-      ``projection.*`` are accepted for that linear layer.
-    - ``pos``: the learned positional embedding (1, T, D), T = number of encoders (also accepted:
-      ``pos_emb``, ``pos_embed``, ``pos_embedding``).
-    - ``encoder1.msa_block.layer_norm.*``, ``encoder1.msa_block.multihead_attn.*``
-      (``nn.MultiheadAttention``: ``in_proj_weight``, ``in_proj_bias``, ``out_proj.*``),
-      ``encoder1.mlp_block.layer_norm.*``, ``encoder1.mlp_block.mlp.{0,3}.*`` (Linear, GELU,
-      Dropout, Linear, Dropout): one pre-LayerNorm transformer block, as in the common ViT
-      tutorial's ``TransformerEncoderBlock``.
-    - ``norm.*``: the LayerNorm after the mean over tokens.
-    - ``policyhead.net.{0,3}.*``: Linear(D, H), GELU, Dropout, Linear(H, 2); tanh follows.
-
-    A ``module.`` (DDP), ``model.`` or ``_orig_mod.`` prefix on every key and a ``state_dict`` /
-    ``model`` wrapper are removed. The modality follows from which encoders are present, D and T
-    from ``pos``, the MLP and head widths from their weights; the number of heads (4) cannot be
-    read from a state_dict. BatchNorm ``num_batches_tracked`` counters absent from the file are
-    filled with zeros (they do not affect inference) and listed in the report.
-
-    Args:
-        source: a ``.pt``/``.pth`` file (opened with ``weights_only=True`` only), a
-            ``.safetensors`` file, or an in-memory mapping.
-        action_scale: ``(v_max_mps, omega_max_rps)`` that the authors' tanh output is scaled by;
-            a state_dict does not say, so the caller must.
-        input_size: ``(height, width)`` of the inputs (the paper's 180x320).
-        strict: raise :class:`PolicyError` when any key is left unmatched in either direction or
-            has the wrong shape (the message names them); otherwise load what matches.
-
-    Returns:
-        The model (eval mode, CPU) and a report of matched, renamed and filled keys.
-    """
-    state = _read_foreign(source)
-    has_rgb = any(k.startswith("rgb_encoder.") for k in state)
-    has_evt = any(k.startswith("evt_encoder.") for k in state)
-    modality: Modality = "fusion" if has_rgb and has_evt else "rgb" if has_rgb else "event"
-    if not (has_rgb or has_evt):
-        msg = "the state_dict has neither rgb_encoder.* nor evt_encoder.* keys (not an ENP model)"
-        raise PolicyError(msg)
-    renamed = {k: _rename_authors_key(k) for k in state if _rename_authors_key(k) != k}
-    mapped = {_rename_authors_key(k): v for k, v in state.items()}
-    if "pos" not in mapped or mapped["pos"].ndim != 3:
-        msg = "the state_dict has no positional embedding 'pos' of shape (1, T, D)"
-        raise PolicyError(msg)
-    tokens, dim = int(mapped["pos"].shape[1]), int(mapped["pos"].shape[2])
-    if tokens != (2 if modality == "fusion" else 1):
-        msg = f"'pos' has {tokens} tokens, but the encoders present make an ENP-{modality} model"
-        raise PolicyError(msg)
-    mlp = mapped.get("encoder1.mlp_block.mlp.0.weight")
-    head = mapped.get("policyhead.net.0.weight")
-    config = PolicyConfig(
-        modality=modality,
-        input_height=input_size[0],
-        input_width=input_size[1],
-        token_dim=dim,
-        mlp_dim=int(mlp.shape[0]) if mlp is not None else PolicyConfig.mlp_dim,
-        head_hidden_dim=int(head.shape[0]) if head is not None else PolicyConfig.head_hidden_dim,
-        rgb_weights="authors",
-        action_scale=(float(action_scale[0]), float(action_scale[1])),
-    )
-    model = ENPPolicy(config)
-    expected = model.state_dict()
-    filled = sorted(k for k in expected if k not in mapped and k.endswith("num_batches_tracked"))
-    for key in filled:
-        mapped[key] = torch.zeros_like(expected[key])
-    if strict:
-        _match_state(model, mapped, "authors' state_dict")
-        model.load_state_dict(mapped, strict=True)
-    else:
-        usable = {k: v for k, v in mapped.items() if k in expected and v.shape == expected[k].shape}
-        model.load_state_dict(usable, strict=False)
-    matched = sorted(k for k in mapped if k in expected and k not in filled)
-    return model.eval(), AuthorsLoadReport(modality, matched, renamed, filled)

@@ -8,7 +8,8 @@ and the exporter, so that training, evaluation and the robot cannot disagree.
 :class:`TrainConfig` is the optimisation recipe of section 5.A of the paper (AdamW, lr 2e-4,
 weight decay 3e-4, batch 64, L1 loss, early stopping with patience 8, at most 50 epochs) plus the
 knobs of this implementation (seed, workers, RGB feature caching, AMP, devices). It is saved as
-``train_config.json`` beside the weights.
+``train_config.json`` beside the weights. :data:`RECIPES` names whole recipes (``authors``: the
+authors' own runs, batch 64 for 50 epochs without AMP or early stopping).
 
 Both validate themselves in ``__post_init__``: a bad value raises :class:`PolicyError` naming the
 field and the value. ``from_dict`` refuses unknown keys by name, so a typo in a ``--config`` file
@@ -30,9 +31,11 @@ import yaml
 from enavi_policy.errors import PolicyError
 
 __all__ = [
+    "EVENT_TRANSFORMS",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
     "MODALITIES",
+    "RECIPES",
     "Modality",
     "PolicyConfig",
     "TrainConfig",
@@ -43,6 +46,8 @@ __all__ = [
 Modality = Literal["rgb", "event", "fusion"]
 MODALITIES: tuple[Modality, ...] = ("rgb", "event", "fusion")
 """The paper's three architecture variants: ENP-RGB, ENP-Event, ENP-Fusion."""
+EVENT_TRANSFORMS = ("log1p", "linear", "counts")
+"""The values of :attr:`PolicyConfig.event_transform`."""
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 """Per-channel mean of ImageNet RGB in [0, 1], which torchvision's pretrained weights expect."""
@@ -114,22 +119,26 @@ class PolicyConfig(_Config):
         modality: ``"rgb"`` (ENP-RGB), ``"event"`` (ENP-Event) or ``"fusion"`` (ENP-Fusion).
         input_height: image rows the model takes (the episode files' output height).
         input_width: image columns the model takes.
-        token_dim: width of each modality's token after the 576 -> token projection (128).
+        token_dim: width of each modality's token after the 576 -> token projection ``proj`` (128).
         num_heads: attention heads of the fusion transformer block (4).
         mlp_dim: hidden width of the transformer block's MLP (256).
         dropout: dropout inside the transformer block's MLP (0.1).
-        attention_dropout: dropout on the attention weights (0.0, as the authors' block).
+        attention_dropout: dropout on the attention weights (0.1, as the authors' block).
         head_hidden_dim: hidden width of the policy head, token_dim -> head_hidden_dim -> 2 (32).
         head_dropout: dropout inside the policy head (0.1).
         rgb_weights: where the RGB encoder's weights came from when the model was first built:
             ``"imagenet"`` (torchvision's IMAGENET1K_V1), ``"none"`` (random init) or a file path.
             Provenance only once trained: a checkpoint holds all weights itself.
         rgb_weights_sha256: SHA-256 of the pretrained weight file used ("" for random init).
-        freeze_rgb: keep the RGB encoder's backbone fixed, weights and BatchNorm statistics (the
-            paper's choice). Its 576 -> token projection is always trained.
+        freeze_rgb: hard-freeze the RGB encoder (the paper's and the authors' choice): no weight of
+            it is trained, its 576 -> token projection ``proj`` included, and it stays in eval
+            mode, so its BatchNorm statistics stay fixed too. ``false`` trains all of it.
+        train_rgb_projection: with ``freeze_rgb``, train the RGB encoder's ``proj`` all the same
+            (eNavi's earlier recipe; the authors keep it frozen). Off by default.
         event_transform: how event counts become network input: ``"log1p"``
-            (``log1p(min(n, clip)) / log1p(clip)``) or ``"linear"`` (``min(n, clip) / clip``);
-            both map to [0, 1].
+            (``log1p(min(n, clip)) / log1p(clip)``) or ``"linear"`` (``min(n, clip) / clip``),
+            both in [0, 1], or ``"counts"``: the raw counts as floats (no clip, no scaling; for
+            imported networks trained on raw histograms).
         event_clip_count: the count at which the event transform saturates.
         rgb_mean: per-channel mean subtracted from RGB in [0, 1] (ImageNet's).
         rgb_std: per-channel standard deviation RGB in [0, 1] is divided by (ImageNet's).
@@ -146,13 +155,14 @@ class PolicyConfig(_Config):
     num_heads: int = 4
     mlp_dim: int = 256
     dropout: float = 0.1
-    attention_dropout: float = 0.0
+    attention_dropout: float = 0.1
     head_hidden_dim: int = 32
     head_dropout: float = 0.1
     rgb_weights: str = "imagenet"
     rgb_weights_sha256: str = ""
     freeze_rgb: bool = True
-    event_transform: Literal["log1p", "linear"] = "log1p"
+    train_rgb_projection: bool = False
+    event_transform: Literal["log1p", "linear", "counts"] = "log1p"
     event_clip_count: float = 16.0
     rgb_mean: tuple[float, float, float] = IMAGENET_MEAN
     rgb_std: tuple[float, float, float] = IMAGENET_STD
@@ -176,13 +186,14 @@ class PolicyConfig(_Config):
             _check_fraction(name, getattr(self, name))
         if not isinstance(self.rgb_weights, str) or not self.rgb_weights:
             raise _fail("rgb_weights", self.rgb_weights, "must be 'imagenet', 'none' or a file path")
-        if not isinstance(self.freeze_rgb, bool):
-            raise _fail("freeze_rgb", self.freeze_rgb, "must be true or false")
+        for name in ("freeze_rgb", "train_rgb_projection"):
+            if not isinstance(getattr(self, name), bool):
+                raise _fail(name, getattr(self, name), "must be true or false")
         self._check_preprocessing()
 
     def _check_preprocessing(self) -> None:
-        if self.event_transform not in ("log1p", "linear"):
-            raise _fail("event_transform", self.event_transform, "must be 'log1p' or 'linear'")
+        if self.event_transform not in EVENT_TRANSFORMS:
+            raise _fail("event_transform", self.event_transform, "must be 'log1p', 'linear' or 'counts'")
         if not isinstance(self.event_clip_count, int | float) or not self.event_clip_count > 0:
             raise _fail("event_clip_count", self.event_clip_count, "must be a positive number")
         for name in ("rgb_mean", "rgb_std"):
@@ -213,7 +224,7 @@ class PolicyConfig(_Config):
 
     @property
     def num_tokens(self) -> int:
-        """Tokens entering the transformer block: one per modality used."""
+        """Tokens entering the transformer block: one per modality used (``pos`` has 2 slots always)."""
         return int(self.uses_rgb) + int(self.uses_events)
 
 
@@ -229,7 +240,8 @@ class TrainConfig(_Config):
         weight_decay: AdamW weight decay (3e-4).
         batch_size: global batch size, summed over all processes under DDP (64).
         max_epochs: the most epochs to run (50).
-        early_stopping_patience: stop after this many epochs without a better validation MAE (8).
+        early_stopping_patience: stop after this many epochs without a better validation MAE (8);
+            0 never stops early (every epoch up to ``max_epochs`` runs).
         seed: seeds weights, shuffling and dropout.
         num_workers: DataLoader worker processes per training process (0: load in the main one).
         cache_rgb_features: ``"auto"`` caches the frozen RGB backbone's pooled features once when
@@ -282,9 +294,9 @@ class TrainConfig(_Config):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not (math.isfinite(value) and value >= 0):
                 raise _fail(name, value, "must be a non-negative number")
-        for name in ("batch_size", "max_epochs", "early_stopping_patience"):
+        for name in ("batch_size", "max_epochs"):
             _check_positive_int(name, getattr(self, name))
-        for name in ("seed", "num_workers", "max_batches_per_epoch"):
+        for name in ("seed", "num_workers", "max_batches_per_epoch", "early_stopping_patience"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise _fail(name, value, "must be a non-negative integer")
@@ -304,6 +316,19 @@ class TrainConfig(_Config):
         margin = self.action_scale_margin
         if not isinstance(margin, int | float) or not (math.isfinite(margin) and margin >= 1.0):
             raise _fail("action_scale_margin", margin, "must be a number >= 1")
+
+
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "authors": {"batch_size": 64, "max_epochs": 50, "amp": False, "early_stopping_patience": 0},
+}
+"""Named training recipes, as :class:`TrainConfig` fields over the defaults.
+
+``paper``: the defaults, section 5.A (AdamW lr 2e-4, weight decay 3e-4, batch 64, at most 50
+epochs, early stopping with patience 8; AMP on CUDA). ``authors``: what the authors' published
+training logs ran (``--batch 64 --epochs 50 --no_amp``): batch 64, all 50 epochs (no early
+stopping; the best validation epoch is still kept), no mixed precision.
+"""
 
 
 def load_config_file(path: Path | str) -> tuple[dict[str, Any], dict[str, Any]]:

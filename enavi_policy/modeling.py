@@ -1,4 +1,4 @@
-"""The ENP model (section 4 of the paper): MobileNetV3-Small encoders, one transformer block, a head.
+"""The ENP model (section 4 of the paper), layer for layer the authors' released ``ENPNav``.
 
 One class, :class:`ENPPolicy`, builds all three variants from a
 :class:`~enavi_policy.configuration.PolicyConfig`:
@@ -8,26 +8,33 @@ stage                   what it does (shapes for the default 180x320 input, B = 
 ======================  ====================================================================
 preprocessing           raw ``rgb`` uint8 (B,180,320,3) / ``events`` uint16 (B,180,320,2)
                         -> float (B,3,180,320) / (B,2,180,320) (:mod:`enavi_policy.processor`)
-``rgb_encoder``         torchvision MobileNetV3-Small; ``features`` + global average pool
-                        -> (B,576); ``classifier`` = Linear(576, 128) -> the RGB token (B,128).
-                        ImageNet-pretrained and frozen (weights and BatchNorm statistics);
-                        the projection is trained
-``evt_encoder``         the same network with a 2-channel first convolution, all trainable
-``pos``                 learned positional embedding (1, T, 128), T = 2 (fusion) or 1
-``encoder1``            one pre-LayerNorm transformer block: ``msa_block`` (LayerNorm,
-                        4-head self-attention) and ``mlp_block`` (LayerNorm, 128->256->128,
-                        GELU, dropout 0.1), each with a residual connection
+``rgb_encoder``         :class:`MobileNetV3SmallEncoder`: torchvision MobileNetV3-Small
+                        ``features``, ``pool`` (global average) -> (B,576), ``proj`` =
+                        Linear(576, 128) -> the RGB token (B,128). ImageNet-pretrained and
+                        hard-frozen, ``proj`` included (``train_rgb_projection`` trains
+                        ``proj``); kept in eval mode, so its BatchNorm statistics stay fixed
+``evt_encoder``         the same encoder with a 2-channel first convolution (no bias, started
+                        from the mean of the RGB filters over their 3 input channels,
+                        repeated), all trainable
+``pos``                 learned positional embedding (1, 2, 128); T tokens (T = 2 for fusion,
+                        RGB first, else 1) take ``pos[:, :T]``: a single token takes slot 0,
+                        for ENP-Event too
+``encoder1``            one pre-LayerNorm transformer block: ``msa_block`` (LayerNorm, 4-head
+                        self-attention, attention dropout 0.1) and ``mlp_block`` (LayerNorm,
+                        Linear 128->256, GELU, Dropout 0.1, Linear 256->128, Dropout 0.1),
+                        each with a residual connection
 mean over tokens        (B,T,128) -> (B,128)
 ``norm``                LayerNorm(128)
-``policyhead``          ``net`` = Linear(128,32), GELU, Dropout, Linear(32,2); then tanh ->
-                        normalised (v, omega) in [-1, 1]; times ``action_scale`` -> m/s, rad/s
+``policyhead``          ``net`` = LayerNorm(128), Linear(128,32), GELU, Dropout 0.1,
+                        Linear(32,2); then tanh -> normalised (v, omega) in [-1, 1]; times
+                        ``action_scale`` -> m/s, rad/s
 ======================  ====================================================================
 
-The module names are those of the authors' released state_dicts (``rgb_encoder.``,
-``evt_encoder.``, ``encoder1.msa_block.``, ``encoder1.mlp_block.``, ``pos``, ``norm``,
-``policyhead.net.``), so that :func:`enavi_policy.checkpoint.load_authors_state_dict` maps them
-one to one. The event encoder's first convolution, when ImageNet weights are used, starts from the
-mean over the RGB filters' three input channels, repeated for the two event channels.
+Module and parameter names are the authors' (``rgb_encoder.features.*``, ``rgb_encoder.proj.*``,
+``evt_encoder.*``, ``pos``, ``encoder1.msa_block.*``, ``encoder1.mlp_block.*``, ``norm.*``,
+``policyhead.net.{0,1,4}.*``), so :mod:`enavi_policy.authors` maps their files one to one, both
+ways. The authors' class always builds both encoders; ours builds the ones the variant uses
+(:class:`ENPPolicy` says what else differs, and why it does not change an action).
 
 The API follows lerobot's policies: ``forward(batch) -> (loss, metrics)`` for training,
 ``select_action(batch)`` (no grad) for acting, ``reset()`` between episodes. Batches are dicts
@@ -57,9 +64,11 @@ __all__ = [
     "OBS_EVENTS",
     "OBS_RGB",
     "OBS_RGB_FEATURES",
+    "POS_SLOTS",
     "ENPPolicy",
     "MLPBlock",
     "MSABlock",
+    "MobileNetV3SmallEncoder",
     "PolicyHead",
     "TransformerEncoderBlock",
     "build_policy",
@@ -78,6 +87,8 @@ ACTION = "action"
 
 BACKBONE_FEATURES = 576
 """Channels of MobileNetV3-Small's last feature map (after global pooling: the feature vector)."""
+POS_SLOTS = 2
+"""Slots of the positional embedding ``pos`` in every variant (the authors' shape (1, 2, D))."""
 IMAGENET_WEIGHTS_FILE = "mobilenet_v3_small-047dcff4.pth"
 """torchvision's IMAGENET1K_V1 MobileNetV3-Small file name, as cached under ``$TORCH_HOME/hub``."""
 
@@ -155,7 +166,10 @@ class TransformerEncoderBlock(nn.Module):
 
 
 class PolicyHead(nn.Module):
-    """The control head: Linear(D, H), GELU, Dropout, Linear(H, 2) (tanh is applied by the policy).
+    """The control head: LayerNorm(D), Linear(D, H), GELU, Dropout, Linear(H, 2) (tanh follows).
+
+    The keys are ``net.0`` (the LayerNorm), ``net.1`` and ``net.4`` (the two linear layers), as in
+    the authors' released files.
 
     Args:
         dim: input width.
@@ -166,7 +180,11 @@ class PolicyHead(nn.Module):
     def __init__(self, dim: int, hidden_dim: int, dropout: float) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(dim, hidden_dim), nn.GELU(), nn.Dropout(dropout), nn.Linear(hidden_dim, 2)
+            nn.LayerNorm(dim),
+            nn.Linear(dim, hidden_dim),
+            nn.GELU(),
+            nn.Dropout(dropout),
+            nn.Linear(hidden_dim, 2),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -174,21 +192,53 @@ class PolicyHead(nn.Module):
         return self.net(x)  # type: ignore[no-any-return]
 
 
-def _mobilenet_encoder(in_channels: int, token_dim: int) -> torchvision.models.MobileNetV3:
-    """MobileNetV3-Small with ``in_channels`` inputs and a Linear(576, token_dim) classifier."""
-    model = torchvision.models.mobilenet_v3_small(weights=None)
-    if in_channels != 3:
-        first = model.features[0][0]
-        model.features[0][0] = nn.Conv2d(
-            in_channels,
-            first.out_channels,
-            kernel_size=first.kernel_size,
-            stride=first.stride,
-            padding=first.padding,
-            bias=False,
-        )
-    model.classifier = nn.Linear(BACKBONE_FEATURES, token_dim)
-    return model
+class MobileNetV3SmallEncoder(nn.Module):
+    """One modality's encoder: MobileNetV3-Small ``features``, ``pool``, ``proj`` -> a token.
+
+    ``features`` is torchvision's ``mobilenet_v3_small().features`` (its keys as torchvision
+    names them), ``pool`` a global average pool (no weights) and ``proj`` = Linear(576, D). There
+    is no ``classifier``. With ``in_channels != 3`` the first convolution takes that many channels
+    (no bias) and starts from the mean of the 3-channel filters over their input channels, repeated:
+    from ImageNet's filters when ``backbone_state`` is given, else from torchvision's random ones.
+
+    Args:
+        in_channels: 3 for RGB, 2 for the ON/OFF event histogram.
+        token_dim: width of the token ``proj`` gives (D).
+        backbone_state: ``features.*`` tensors of a 3-channel MobileNetV3-Small to start from
+            (see :func:`load_backbone_weights`), or ``None`` for torchvision's random init.
+    """
+
+    def __init__(
+        self, in_channels: int, token_dim: int, backbone_state: Mapping[str, torch.Tensor] | None = None
+    ) -> None:
+        super().__init__()
+        self.features = torchvision.models.mobilenet_v3_small(weights=None).features
+        if backbone_state is not None:
+            state = {k.removeprefix("features."): v for k, v in backbone_state.items()}
+            self.features.load_state_dict(state, strict=True)
+        if in_channels != 3:
+            first = self.features[0][0]  # Conv2d(3, 16, 3, stride 2, padding 1, bias=False)
+            conv = nn.Conv2d(
+                in_channels,
+                first.out_channels,
+                kernel_size=first.kernel_size,
+                stride=first.stride,
+                padding=first.padding,
+                bias=False,
+            )
+            with torch.no_grad():
+                conv.weight.copy_(first.weight.mean(dim=1, keepdim=True).repeat(1, in_channels, 1, 1))
+            self.features[0][0] = conv
+        self.pool = nn.AdaptiveAvgPool2d(1)
+        self.proj = nn.Linear(BACKBONE_FEATURES, token_dim)
+
+    def pooled(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) network input -> the pooled backbone features (B, 576)."""
+        return torch.flatten(self.pool(self.features(x)), 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) network input -> the token (B, D)."""
+        return self.proj(self.pooled(x))  # type: ignore[no-any-return]
 
 
 def imagenet_weights_path() -> Path:
@@ -258,7 +308,7 @@ def _load_weight_file(path: Path) -> dict[str, torch.Tensor]:
             raise PolicyError(msg)
         state = dict(loaded)
     features = {k: v for k, v in state.items() if k.startswith("features.")}
-    reference = _mobilenet_encoder(3, 1).features.state_dict()
+    reference = torchvision.models.mobilenet_v3_small(weights=None).features.state_dict()
     expected = {f"features.{k}": v.shape for k, v in reference.items()}
     missing = sorted(set(expected) - set(features))
     wrong = sorted(k for k in expected if k in features and features[k].shape != expected[k])
@@ -270,7 +320,19 @@ def _load_weight_file(path: Path) -> dict[str, torch.Tensor]:
 
 
 class ENPPolicy(nn.Module):
-    """The ENP policy (RGB, Event or Fusion by ``config.modality``).
+    """The ENP policy (RGB, Event or Fusion by ``config.modality``): the authors' network.
+
+    Its modules, parameter names and shapes, dropouts and freezing are those of the authors'
+    released ``ENPNav`` (the module docstring lists them). Two choices are eNavi's:
+
+    - A single-input variant builds only the encoder it uses; the authors' class always builds
+      both and leaves one unused. ``pos`` keeps the authors' two slots in every variant, and one
+      token takes slot 0, whichever modality it comes from (as their code does), so that their
+      files of every mode import with the same numbers.
+    - A frozen RGB encoder stays in eval mode (BatchNorm statistics fixed) through
+      ``model.train()``; the authors' code puts it in eval mode once, at construction, and their
+      ``model.train()`` sets its BatchNorm layers back to training mode. In eval mode, where a
+      policy acts, the two are the same network.
 
     Args:
         config: the model configuration.
@@ -286,35 +348,24 @@ class ENPPolicy(nn.Module):
         self.config = config
         self.processor = ENPProcessor(config)
         dim = config.token_dim
-        self.rgb_encoder: torchvision.models.MobileNetV3 | None = None
-        self.evt_encoder: torchvision.models.MobileNetV3 | None = None
+        self.rgb_encoder: MobileNetV3SmallEncoder | None = None
+        self.evt_encoder: MobileNetV3SmallEncoder | None = None
         if config.uses_rgb:
-            self.rgb_encoder = _mobilenet_encoder(3, dim)
+            self.rgb_encoder = MobileNetV3SmallEncoder(3, dim, backbone_state)
         if config.uses_events:
-            self.evt_encoder = _mobilenet_encoder(2, dim)
-        self.pos = nn.Parameter(torch.zeros(1, config.num_tokens, dim))
+            self.evt_encoder = MobileNetV3SmallEncoder(2, dim, backbone_state)
+        self.pos = nn.Parameter(torch.zeros(1, POS_SLOTS, dim))
         nn.init.trunc_normal_(self.pos, std=0.02)
         self.encoder1 = TransformerEncoderBlock(
             dim, config.num_heads, config.mlp_dim, config.dropout, config.attention_dropout
         )
         self.norm = nn.LayerNorm(dim)
         self.policyhead = PolicyHead(dim, config.head_hidden_dim, config.head_dropout)
-        if backbone_state is not None:
-            self._load_backbone(backbone_state)
         if self.rgb_encoder is not None and config.freeze_rgb:
             self.rgb_encoder.features.requires_grad_(False)
-            self.rgb_encoder.features.eval()
+            self.rgb_encoder.proj.requires_grad_(config.train_rgb_projection)
+            self.rgb_encoder.eval()
         self._channels_last = False
-
-    def _load_backbone(self, state: Mapping[str, torch.Tensor]) -> None:
-        features = {k.removeprefix("features."): v for k, v in state.items()}
-        if self.rgb_encoder is not None:
-            self.rgb_encoder.features.load_state_dict(features, strict=True)
-        if self.evt_encoder is not None:
-            event_features = dict(features)
-            rgb_first = features["0.0.weight"]  # (16, 3, 3, 3)
-            event_features["0.0.weight"] = rgb_first.mean(dim=1, keepdim=True).repeat(1, 2, 1, 1)
-            self.evt_encoder.features.load_state_dict(event_features, strict=True)
 
     @property
     def modality(self) -> str:
@@ -322,10 +373,14 @@ class ENPPolicy(nn.Module):
         return self.config.modality
 
     def train(self, mode: bool = True) -> ENPPolicy:
-        """Set training mode; a frozen RGB backbone stays in eval mode (its BatchNorm statistics fixed)."""
+        """Set training mode; a frozen RGB encoder stays in eval mode (its BatchNorm statistics fixed).
+
+        (The authors' ``model.train()`` puts that encoder's BatchNorm back into training mode; see
+        the class docstring.)
+        """
         super().train(mode)
         if self.rgb_encoder is not None and self.config.freeze_rgb:
-            self.rgb_encoder.features.eval()
+            self.rgb_encoder.eval()
         return self
 
     def use_channels_last(self, enabled: bool = True) -> ENPPolicy:
@@ -344,22 +399,22 @@ class ENPPolicy(nn.Module):
         """Raw RGB uint8 (B, H, W, 3) -> the backbone's pooled features (B, 576)."""
         assert self.rgb_encoder is not None, "this model has no RGB encoder"
         x = self._image_layout(self.processor.rgb(rgb))  # (B, 3, H, W)
-        x = self.rgb_encoder.features(x)  # (B, 576, H/32, W/32)
-        return torch.flatten(self.rgb_encoder.avgpool(x), 1)  # (B, 576)
+        return self.rgb_encoder.pooled(x)  # (B, 576)
 
     def tokens(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """The modality tokens plus positional embedding, (B, T, D), RGB first."""
+        """The modality tokens plus positional embedding, (B, T, D), RGB first; they take ``pos[:, :T]``."""
         tokens = []
         if self.rgb_encoder is not None:
             if OBS_RGB_FEATURES in batch:
                 features = batch[OBS_RGB_FEATURES]  # (B, 576)
             else:
                 features = self.rgb_backbone_features(batch[OBS_RGB])  # (B, 576)
-            tokens.append(self.rgb_encoder.classifier(features))  # (B, D)
+            tokens.append(self.rgb_encoder.proj(features))  # (B, D)
         if self.evt_encoder is not None:
             events = self._image_layout(self.processor.events(batch[OBS_EVENTS]))  # (B, 2, H, W)
             tokens.append(self.evt_encoder(events))  # (B, D)
-        return torch.stack(tokens, dim=1) + self.pos  # (B, T, D)
+        x = torch.stack(tokens, dim=1)  # (B, T, D)
+        return x + self.pos[:, : x.shape[1]]
 
     def predict_normalised(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The network's output: normalised ``[v, omega]`` in [-1, 1], (B, 2)."""
@@ -394,7 +449,7 @@ class ENPPolicy(nn.Module):
         """Start a new episode. ENP acts on the current frame alone, so there is nothing to clear."""
 
     def trainable_parameters(self) -> list[nn.Parameter]:
-        """The parameters the optimiser updates (everything but a frozen RGB backbone)."""
+        """The parameters the optimiser updates: all but a frozen RGB encoder's (see ``freeze_rgb``)."""
         return [p for p in self.parameters() if p.requires_grad]
 
 

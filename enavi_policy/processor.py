@@ -10,7 +10,8 @@ model, so it is inside every exported graph too:
 - Events: ``uint16 (B, H, W, 2)`` ON/OFF counts -> ``float (B, 2, H, W)`` in [0, 1], through
   ``log1p(min(n, clip)) / log1p(clip)`` (or ``min(n, clip) / clip``). Counts per pixel and frame
   are heavy-tailed (a few edge pixels fire dozens of times while most fire once or not at all);
-  the log keeps the faint structure visible and bounds the input.
+  the log keeps the faint structure visible and bounds the input. ``event_transform: counts``
+  passes the raw counts on as floats instead (for imported networks trained that way).
 - Actions: physical ``[v m/s, omega rad/s]`` <-> normalised ``[-1, 1]`` by the per-dimension
   ``action_scale``; the network predicts the normalised action through tanh.
 
@@ -54,23 +55,25 @@ class ENPProcessor(nn.Module):
         self.register_buffer("rgb_offset", -mean / std, persistent=False)
         self.event_transform = config.event_transform
         self.event_clip_count = float(config.event_clip_count)
-        self._event_norm = (
-            1.0 / math.log1p(self.event_clip_count)
-            if config.event_transform == "log1p"
-            else 1.0 / self.event_clip_count
-        )
+        norms = {"log1p": 1.0 / math.log1p(self.event_clip_count), "linear": 1.0 / self.event_clip_count}
+        self._event_norm = norms.get(config.event_transform, 1.0)
         scale = config.action_scale if config.action_scale is not None else (math.nan, math.nan)
         self.register_buffer("action_scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
         self.has_action_scale = config.action_scale is not None
 
     def rgb(self, rgb: torch.Tensor) -> torch.Tensor:
-        """``uint8 (B, H, W, 3)`` -> normalised ``float32 (B, 3, H, W)`` (channels-last strides)."""
-        x = rgb.permute(0, 3, 1, 2).to(torch.float32)  # (B, 3, H, W)
+        """``uint8 (B, H, W, 3)`` -> normalised ``float32 (B, 3, H, W)`` (channels-last strides).
+
+        (In the buffers' dtype: float64 after ``model.double()``, as the export check uses it.)
+        """
+        x = rgb.permute(0, 3, 1, 2).to(self.rgb_gain.dtype)  # (B, 3, H, W)
         return x * self.rgb_gain + self.rgb_offset
 
     def events(self, events: torch.Tensor) -> torch.Tensor:
-        """``uint16 (B, H, W, 2)`` counts -> ``float32 (B, 2, H, W)`` in [0, 1]."""
-        x = events.permute(0, 3, 1, 2).to(torch.float32)  # (B, 2, H, W)
+        """``uint16 (B, H, W, 2)`` counts -> ``float32 (B, 2, H, W)``, in [0, 1] unless ``counts``."""
+        x = events.permute(0, 3, 1, 2).to(self.rgb_gain.dtype)  # (B, 2, H, W)
+        if self.event_transform == "counts":
+            return x
         x = torch.clamp(x, max=self.event_clip_count)
         if self.event_transform == "log1p":
             x = torch.log1p(x)

@@ -13,7 +13,11 @@ and ``tensorboard/`` when TensorBoard is installed. ``--resume`` continues a sto
 
 The recipe is the paper's (section 5.A): AdamW (lr 2e-4, weight decay 3e-4), batch 64, L1 loss on
 the normalised action, early stopping when the validation MAE has not improved for 8 epochs, at
-most 50 epochs. The validation MAE is in physical units, the mean of the linear (m/s) and angular
+most 50 epochs. ``--recipe authors`` runs the authors' own training instead, as their published
+logs ran it (``--batch 64 --epochs 50 --no_amp``): batch 64, all 50 epochs without early stopping
+(``best/`` is still the best validation epoch), no mixed precision; the same as
+``--batch-size 64 --epochs 50 --patience 0 --no-amp``. A ``--config`` file and explicit flags
+override a recipe's values. The validation MAE is in physical units, the mean of the linear (m/s) and angular
 (rad/s) MAE, as the paper's "Total MAE". The action scales are the training split's largest |v|
 and |omega| times a margin of 1.1, so that tanh never has to saturate to reach a label.
 
@@ -67,7 +71,7 @@ from enavi_policy.checkpoint import (
     save_checkpoint,
     save_training_state,
 )
-from enavi_policy.configuration import MODALITIES, PolicyConfig, TrainConfig, load_config_file
+from enavi_policy.configuration import MODALITIES, RECIPES, PolicyConfig, TrainConfig, load_config_file
 from enavi_policy.data import (
     EpisodeDataset,
     ShardedBatchSampler,
@@ -435,8 +439,8 @@ class _Run:
                     f"v {v_mae:.4f} m/s, omega {w_mae:.4f} rad/s, total {(v_mae + w_mae) / 2:.4f}"
                     f"{' (best)' if improved else ''}, {row['samples_per_s']:.0f} samples/s"
                 )
-                if state["epochs_since_best"] >= config.early_stopping_patience:
-                    patience = config.early_stopping_patience
+                patience = config.early_stopping_patience
+                if patience and state["epochs_since_best"] >= patience:
                     stopped = f"early stopping: no better validation MAE for {patience} epochs"
                     break
         finally:
@@ -760,12 +764,20 @@ def run_sweep(
                     log=log,
                 )
             )
-    write_table2(out_dir, results)
+    write_table2(out_dir, results, train_config=train_config)
     return results
 
 
-def write_table2(out_dir: Path, results: Sequence[TrainResult]) -> None:
-    """Write the paper's Table 2 layout from finished runs, as CSV and Markdown."""
+def write_table2(
+    out_dir: Path, results: Sequence[TrainResult], *, train_config: TrainConfig | None = None
+) -> None:
+    """Write the paper's Table 2 layout from finished runs, as CSV and Markdown.
+
+    ``train_config`` (the sweep's recipe; default: the paper's) words the footnote.
+    """
+    recipe = train_config or TrainConfig()
+    patience = recipe.early_stopping_patience
+    stopping = f"early stopping with patience {patience}" if patience else "no early stopping"
     with (
         atomic_output(out_dir / "table2.csv", overwrite=True) as temporary,
         temporary.open("w", newline="", encoding="utf-8") as stream,
@@ -791,7 +803,7 @@ def write_table2(out_dir: Path, results: Sequence[TrainResult]) -> None:
             )
     lines += [
         "",
-        "Train*: epochs run (early stopping with patience 8, at most 50); Best: the epoch of the lowest "
+        f"Train*: epochs run ({stopping}, at most {recipe.max_epochs}); Best: the epoch of the lowest "
         "validation MAE; MAE: mean of linear (m/s) and angular (rad/s) validation MAE at that epoch.",
     ]
     with atomic_output(out_dir / "table2.md", overwrite=True) as temporary:
@@ -808,6 +820,19 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="run folder to write")
     parser.add_argument("--config", type=Path, help="JSON/YAML file with 'model' and/or 'train' sections")
     parser.add_argument(
+        "--recipe",
+        choices=sorted(RECIPES),
+        default="paper",
+        help="paper (default: section 5.A, early stopping with patience 8, AMP on CUDA) or authors "
+        "(the authors' runs: batch 64, 50 epochs, no early stopping, no AMP)",
+    )
+    parser.add_argument(
+        "--train-rgb-projection",
+        action="store_true",
+        default=None,
+        help="train the frozen RGB encoder's 576->128 projection (the authors freeze it too)",
+    )
+    parser.add_argument(
         "--rgb-weights",
         help="backbone initialisation: 'imagenet' (default; torchvision's cached file), 'none' or a file",
     )
@@ -815,7 +840,10 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, help="global batch size (default 64)")
     parser.add_argument("--lr", type=float, dest="learning_rate", help="AdamW learning rate (default 2e-4)")
     parser.add_argument(
-        "--patience", type=int, dest="early_stopping_patience", help="early stopping (default 8)"
+        "--patience",
+        type=int,
+        dest="early_stopping_patience",
+        help="early stopping after this many epochs without improvement (default 8; 0: never)",
     )
     parser.add_argument("--seed", type=int)
     parser.add_argument("--device", help="auto (default), cpu, cuda or cuda:N")
@@ -864,7 +892,8 @@ _TRAIN_FLAGS = (
 def _configs(
     args: argparse.Namespace, modality: str, split: str
 ) -> tuple[PolicyConfig, TrainConfig, set[str]]:
-    model_overrides, train_overrides = load_config_file(args.config) if args.config else ({}, {})
+    model_overrides, from_file = load_config_file(args.config) if args.config else ({}, {})
+    train_overrides = {**RECIPES[args.recipe], **from_file}
     explicit = set(train_overrides)
     for name in _TRAIN_FLAGS:
         value = getattr(args, name)
@@ -874,6 +903,8 @@ def _configs(
     train_overrides["split"] = split
     if args.rgb_weights is not None:
         model_overrides["rgb_weights"] = args.rgb_weights
+    if args.train_rgb_projection is not None:
+        model_overrides["train_rgb_projection"] = args.train_rgb_projection
     model_overrides["modality"] = modality
     if "input_height" not in model_overrides and "input_width" not in model_overrides:
         model_overrides.update(_input_size_of(args.data, split))

@@ -1,9 +1,8 @@
-"""Checkpoints: safetensors + JSON round trips, load_policy's contract, and the authors' state_dicts."""
+"""Checkpoints: safetensors + JSON round trips and load_policy's contract (the authors' files: elsewhere)."""
 
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 
 import numpy as np
@@ -13,14 +12,12 @@ import torch
 from enavi_policy.checkpoint import (
     CONFIG_FILE,
     WEIGHTS_FILE,
-    load_authors_state_dict,
     load_model,
     load_policy,
     save_checkpoint,
 )
 from enavi_policy.configuration import MODALITIES, PolicyConfig, TrainConfig
 from enavi_policy.errors import PolicyError
-from enavi_policy.export import main as export_main
 from enavi_policy.modeling import OBS_EVENTS, OBS_RGB, ENPPolicy
 
 H, W = 48, 64
@@ -102,8 +99,9 @@ def test_wrong_modality_or_shape_is_a_clear_error(tmp_path: Path) -> None:
     document = json.loads((folder / CONFIG_FILE).read_text())
     document["model"]["modality"] = "fusion"
     (folder / CONFIG_FILE).write_text(json.dumps(document))
-    with pytest.raises(PolicyError, match=r"missing \d+: rgb_encoder\..*wrong shape 1: pos \(1, 1, 128\)"):
+    with pytest.raises(PolicyError, match=r"missing \d+: rgb_encoder\.") as caught:
         load_model(folder)
+    assert "wrong shape" not in str(caught.value)  # pos has its two slots in every variant
     document["model"]["modality"] = "event"
     document["model"]["token_dim"] = 64
     (folder / CONFIG_FILE).write_text(json.dumps(document))
@@ -121,66 +119,3 @@ def test_a_failed_save_leaves_no_checkpoint(tmp_path: Path) -> None:
     with pytest.raises(PolicyError, match="action_scale is not set"):
         save_checkpoint(tmp_path / "ckpt", model)
     assert list(tmp_path.iterdir()) == []
-
-
-def _authors_layout(model: ENPPolicy) -> dict[str, torch.Tensor]:
-    """The model's weights under the names of the authors' released files (DDP-wrapped)."""
-    state = {}
-    for key, value in model.state_dict().items():
-        if key.endswith("num_batches_tracked"):
-            continue  # older files lack these counters
-        renamed = key.replace("rgb_encoder.classifier.", "rgb_encoder.classifier.0.")
-        renamed = "pos_embedding" if renamed == "pos" else renamed
-        state[f"module.{renamed}"] = value.clone()
-    return state
-
-
-def test_authors_state_dict_loads_with_every_key_matched(tmp_path: Path) -> None:
-    model = _model("fusion", seed=5)
-    path = tmp_path / "enp_fusion.pt"
-    torch.save(_authors_layout(model), path)
-    loaded, report = load_authors_state_dict(path, action_scale=(0.4, 0.9), input_size=(H, W))
-    assert report.modality == "fusion"
-    assert report.renamed == {
-        "rgb_encoder.classifier.0.weight": "rgb_encoder.classifier.weight",
-        "rgb_encoder.classifier.0.bias": "rgb_encoder.classifier.bias",
-        "pos_embedding": "pos",
-    }
-    assert report.filled and all(k.endswith("num_batches_tracked") for k in report.filled)
-    batch = _batch_tensors(2)
-    torch.testing.assert_close(loaded.select_action(batch), model.select_action(batch), rtol=0, atol=0)
-    argv = ["import-authors", "--state-dict", str(path), "--action-scale", "0.4", "0.9"]
-    argv += ["--input-size", str(H), str(W), "--out", str(tmp_path / "imported")]
-    assert export_main(argv) == 0
-    imported = load_policy(tmp_path / "imported")
-    assert imported.modality == "fusion"
-    np.testing.assert_array_equal(
-        imported.predict(batch[OBS_RGB][0].numpy(), batch[OBS_EVENTS][0].numpy()),
-        model.select_action({k: v[:1] for k, v in batch.items()})[0].numpy(),
-    )
-
-
-def test_authors_state_dict_mismatches_are_named() -> None:
-    state = _authors_layout(_model("event"))
-    state["module.encoder1.extra_gate.weight"] = torch.zeros(3)
-    del state["module.policyhead.net.3.bias"]
-    with pytest.raises(
-        PolicyError, match=r"missing 1: policyhead\.net\.3\.bias; unexpected 1: encoder1\.extra_gate"
-    ):
-        load_authors_state_dict(state, action_scale=(0.4, 0.9), input_size=(H, W))
-    state = _authors_layout(_model("event"))
-    state["module.pos_embedding"] = torch.zeros(1, 2, 128)
-    with pytest.raises(PolicyError, match="'pos' has 2 tokens"):
-        load_authors_state_dict(state, action_scale=(0.4, 0.9), input_size=(H, W))
-
-
-class _NotATensor:
-    """Anything a pickle could smuggle in."""
-
-
-def test_foreign_pickles_are_refused_by_weights_only(tmp_path: Path) -> None:
-    path = tmp_path / "evil.pt"
-    with path.open("wb") as stream:
-        pickle.dump({"rgb_encoder.x": _NotATensor()}, stream, protocol=2)
-    with pytest.raises(PolicyError, match="not loadable with weights_only=True"):
-        load_authors_state_dict(path, action_scale=(0.4, 0.9))

@@ -49,6 +49,7 @@ def test_each_variant_maps_raw_rows_to_bounded_physical_actions(modality: str) -
     model = ENPPolicy(_config(modality)).eval()
     tokens = model.tokens(_batch())
     assert tokens.shape == (4, 2 if modality == "fusion" else 1, 128)
+    assert model.pos.shape == (1, 2, 128)  # the authors' two slots; one token takes slot 0
     action = model.select_action(_batch())
     assert action.shape == (4, 2) and action.dtype == torch.float32
     assert (action.abs() <= torch.tensor(SCALE)).all()
@@ -71,12 +72,13 @@ def test_unused_modality_is_not_read() -> None:
         ENPPolicy(_config("rgb")).eval().select_action({OBS_EVENTS: batch[OBS_EVENTS]})
 
 
-def test_frozen_rgb_backbone_keeps_weights_and_batchnorm_statistics() -> None:
+@pytest.mark.parametrize("train_projection", [False, True])
+def test_frozen_rgb_encoder_keeps_weights_and_batchnorm_statistics(train_projection: bool) -> None:
     torch.manual_seed(0)
-    model = ENPPolicy(_config("fusion")).train()
+    model = ENPPolicy(_config("fusion", train_rgb_projection=train_projection)).train()
     frozen_before = {k: v.clone() for k, v in model.rgb_encoder.features.state_dict().items()}
     events_before = {k: v.clone() for k, v in model.evt_encoder.state_dict().items()}
-    projection_before = model.rgb_encoder.classifier.weight.clone()
+    projection_before = model.rgb_encoder.proj.weight.clone()
     optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=1e-2)
     for seed in range(3):
         loss, _ = model(_batch(seed=seed))
@@ -86,7 +88,8 @@ def test_frozen_rgb_backbone_keeps_weights_and_batchnorm_statistics() -> None:
     assert not model.rgb_encoder.features.training  # BatchNorm in eval mode although model.train()
     for key, value in model.rgb_encoder.features.state_dict().items():
         assert torch.equal(value, frozen_before[key]), key
-    assert not torch.equal(model.rgb_encoder.classifier.weight, projection_before)
+    # The authors hard-freeze the projection too; training it is an option.
+    assert torch.equal(model.rgb_encoder.proj.weight, projection_before) is not train_projection
     running_mean = next(k for k in events_before if k.endswith("running_mean"))
     assert not torch.equal(model.evt_encoder.state_dict()[running_mean], events_before[running_mean])
 
