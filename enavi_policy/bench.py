@@ -12,11 +12,18 @@ timed round-robin, one call each in turn, so that load from other processes on a
 falls on all of them alike; the table gives the best and the median of ``--repeats`` calls and
 the spread (median / best - 1) as the noise figure.
 
+Loader: samples per second that :class:`~enavi_policy.data.BatchLoader` alone delivers (no
+model), shuffled batches of 64 fusion rows (and events-only rows) from one synthetic episode file,
+written as the episode writer writes it and recompressed as blosc-lz4 and as deflate + shuffle
+(``--loader-compressions``), with ``--num-workers`` reader threads (default 2). The file is small
+enough to sit in the page cache: these are decoding rates, not disk rates.
+
 Training: samples per second of whole optimiser steps (batch 64, AdamW, L1 loss, channels-last)
-fed by the real :class:`~enavi_policy.data.EpisodeDataset` and DataLoader from a synthetic
-episode file, per variant, with and without the RGB feature cache; best of ``--train-repeats``
-runs of ``--train-steps`` steps each, after one warm-up step. Weights are random: speed does not
-depend on them.
+fed by the real :class:`~enavi_policy.data.EpisodeDataset` and loader from that file, per
+variant, with and without the RGB feature cache, beside the loader alone on the same rows and the
+steps on a batch already in memory (the model's own rate); best of ``--train-repeats`` runs of
+``--train-steps`` steps each, after one warm-up step. Weights are random: speed does not depend
+on them.
 
 ``main(argv)`` is what ``enavi-bench policy`` dispatches to; a leading ``policy`` in ``argv`` is
 accepted and ignored so that both spellings work.
@@ -34,20 +41,23 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import h5py
+import hdf5plugin
 import torch
-from torch.utils.data import DataLoader
 
 from enavi_policy.checkpoint import save_checkpoint
 from enavi_policy.configuration import MODALITIES, PolicyConfig
-from enavi_policy.data import EpisodeDataset, ShardedBatchSampler, compute_rgb_features
+from enavi_policy.data import INFLATE, BatchLoader, EpisodeDataset, ShardedBatchSampler, compute_rgb_features
 from enavi_policy.export import export_onnx, sample_observations
 from enavi_policy.modeling import ENPPolicy
 from enavi_policy.synthetic import write_blob_episode
+from enavi_sync import episode_file as ef
 from enavi_sync.cli import command
 
 __all__ = ["main", "measure_inference", "measure_training"]
 
 BACKENDS = ("eager", "channels_last", "onnx")
+COMPRESSIONS = ("as-written", "blosc-lz4", "deflate", "deflate-events", "none")
 
 
 def _load() -> str:
@@ -133,6 +143,29 @@ def measure_inference(
     }
 
 
+def measure_loader(
+    dataset: EpisodeDataset, *, batch_size: int, batches: int, repeats: int, num_workers: int
+) -> float:
+    """Samples/s of :class:`~enavi_policy.data.BatchLoader` alone (no model), best of ``repeats``.
+
+    Each run reads ``batches`` shuffled batches after one warm-up batch (opening the file).
+    """
+    best = 0.0
+    for repeat in range(repeats):
+        sampler = ShardedBatchSampler(
+            len(dataset), global_batch_size=batch_size, seed=100 + repeat, max_batches=batches + 1
+        )
+        started, samples = 0.0, 0
+        for index, batch in enumerate(BatchLoader(dataset, sampler, num_workers=num_workers)):
+            if index == 0:
+                started = time.perf_counter()
+                continue
+            samples += len(batch["action"])
+        best = max(best, samples / (time.perf_counter() - started))
+    dataset.close()
+    return best
+
+
 def measure_training(
     modality: str,
     *,
@@ -147,7 +180,7 @@ def measure_training(
     """Training samples/s of one variant, best of ``repeats`` runs of ``steps`` steps each.
 
     Returns:
-        ``{"loader": ..., "compute": ...}``: whole steps fed by the DataLoader, and the same steps
+        ``{"loader": ..., "compute": ...}``: whole steps fed by the loader, and the same steps
         on one batch already in memory (the model's own ceiling).
     """
     torch.manual_seed(0)
@@ -184,11 +217,11 @@ def measure_training(
         sampler = ShardedBatchSampler(
             len(data), global_batch_size=batch_size, seed=repeat, max_batches=steps + 1
         )
-        loader = DataLoader(data, batch_sampler=sampler, num_workers=num_workers, pin_memory=amp)
+        loader = BatchLoader(data, sampler, num_workers=num_workers, pin_memory=amp)
         started, samples = 0.0, 0
         first: dict[str, torch.Tensor] = {}
         for index, batch in enumerate(loader):
-            if index == 0:  # the first step warms up (allocations, worker start)
+            if index == 0:  # the first step warms up (allocations, opening the file)
                 first = batch
                 step(batch)
                 sync()
@@ -201,6 +234,7 @@ def measure_training(
         samples = sum(step(first) for _ in range(steps))
         sync()
         best["compute"] = max(best["compute"], samples / (time.perf_counter() - started))
+    data.close()
     return best
 
 
@@ -232,19 +266,98 @@ def _inference_report(
     return latency
 
 
-def _training_report(args: argparse.Namespace, variants: tuple[str, ...]) -> dict[str, dict[str, float]]:
+def repack_episode(source: Path, out: Path, compression: str) -> Path:
+    """A copy of an episode file with its ``rgb`` and ``events`` chunks recompressed.
+
+    ``compression``: ``blosc-lz4`` (blosc, lz4 level 5, byte shuffle), ``deflate`` (deflate level 4
+    after the shuffle filter, readable by any HDF5), ``deflate-events`` (``events`` so, ``rgb``
+    uncompressed), ``none``; chunks stay one row each.
+    """
+    blosc = dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+    deflate = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+    per_key: dict[str, dict[str, Any]] = {
+        "blosc-lz4": {ef.RGB: blosc, ef.EVENTS: blosc},
+        "deflate": {ef.RGB: deflate, ef.EVENTS: deflate},
+        "deflate-events": {ef.RGB: {}, ef.EVENTS: deflate},
+        "none": {ef.RGB: {}, ef.EVENTS: {}},
+    }[compression]
+    with h5py.File(source, "r") as original, h5py.File(out, "w") as copy:
+        for key in original:
+            dataset = original[key]
+            if key not in (ef.RGB, ef.EVENTS):
+                original.copy(dataset, copy, name=key)
+                continue
+            target = copy.create_dataset(
+                key, shape=dataset.shape, dtype=dataset.dtype, chunks=(1, *dataset.shape[1:]), **per_key[key]
+            )
+            for start in range(0, dataset.shape[0], 64):
+                target[start : start + 64] = dataset[start : start + 64]
+        copy.attrs.update(original.attrs)  # "complete" last, as the writer does
+    return out
+
+
+def _loader_report(args: argparse.Namespace, scratch: Path, path: Path) -> dict[str, dict[str, float]]:
+    figures: dict[str, dict[str, float]] = {}
+    for compression in args.loader_compressions:
+        source = (
+            path
+            if compression == "as-written"
+            else repack_episode(path, scratch / f"{compression}.h5", compression)
+        )
+        dataset = EpisodeDataset(
+            [source], uses_rgb=True, uses_events=True, input_size=(args.height, args.width)
+        )
+        fusion = measure_loader(
+            dataset,
+            batch_size=args.batch_size,
+            batches=args.loader_batches,
+            repeats=args.train_repeats,
+            num_workers=args.num_workers,
+        )
+        events = measure_loader(
+            dataset.view(uses_rgb=False, uses_events=True),
+            batch_size=args.batch_size,
+            batches=args.loader_batches,
+            repeats=args.train_repeats,
+            num_workers=args.num_workers,
+        )
+        written = "as written" if compression == "as-written" else compression
+        megabytes = source.stat().st_size / 1e6 / len(dataset) * 1000
+        figures[written] = {"fusion": fusion, "events_only": events, "mb_per_1000_rows": megabytes}
+        if compression != "as-written":
+            source.unlink()
+    print(
+        f"\nLoader alone (no model), batch {args.batch_size}, samples/s: best of {args.train_repeats} x "
+        f"{args.loader_batches} shuffled batches of one episode file ({args.num_workers} thread(s); "
+        f"deflate inflated by {INFLATE})"
+    )
+    rows = [
+        [name, f"{v['mb_per_1000_rows']:.0f}", f"{v['fusion']:.0f}", f"{v['events_only']:.0f}"]
+        for name, v in figures.items()
+    ]
+    print(_table(["compression", "MB per 1000 rows", "fusion rows/s", "events-only rows/s"], rows))
+    return figures
+
+
+def _training_report(
+    args: argparse.Namespace, variants: tuple[str, ...], scratch: Path, path: Path
+) -> dict[str, dict[str, float]]:
     device = torch.device(args.device)
     training: dict[str, dict[str, float]] = {}
-    with tempfile.TemporaryDirectory() as scratch:
-        path = Path(scratch) / "bench.h5"
-        frames = args.batch_size * (args.train_steps + 1) + 1
-        write_blob_episode(path, frames=frames, height=args.height, width=args.width, seed=1)
-        dataset = EpisodeDataset(
-            [path], uses_rgb=True, uses_events=True, input_size=(args.height, args.width)
-        )
-        for variant in variants:
-            for cached in (False, True) if variant != "event" else (False,):
-                training[f"{variant}{' + RGB cache' if cached else ''}"] = measure_training(
+    dataset = EpisodeDataset([path], uses_rgb=True, uses_events=True, input_size=(args.height, args.width))
+    for variant in variants:
+        for cached in (False, True) if variant != "event" else (False,):
+            name = f"{variant}{' + RGB cache' if cached else ''}"
+            reads = dataset.view(uses_rgb=variant != "event" and not cached, uses_events=variant != "rgb")
+            training[name] = {
+                "loader_alone": measure_loader(
+                    reads,
+                    batch_size=args.batch_size,
+                    batches=args.loader_batches,
+                    repeats=args.train_repeats,
+                    num_workers=args.num_workers,
+                ),
+                **measure_training(
                     variant,
                     cached=cached,
                     dataset=dataset,
@@ -253,14 +366,19 @@ def _training_report(args: argparse.Namespace, variants: tuple[str, ...]) -> dic
                     steps=args.train_steps,
                     repeats=args.train_repeats,
                     num_workers=args.num_workers,
-                )
-        dataset.close()
+                ),
+            }
+    dataset.close()
     print(
         f"\nTraining on {device}, batch {args.batch_size}, samples/s (best of {args.train_repeats} x "
-        f"{args.train_steps} steps, DataLoader from an HDF5 episode, {args.num_workers} worker(s))"
+        f"{args.train_steps} steps; the loader reads one HDF5 episode with {args.num_workers} thread(s))"
     )
-    rows = [[k, f"{v['loader']:.1f}", f"{v['compute']:.1f}"] for k, v in training.items()]
-    print(_table(["variant", "samples/s (DataLoader)", "samples/s (batch in memory)"], rows))
+    rows = [
+        [k, f"{v['loader_alone']:.0f}", f"{v['loader']:.1f}", f"{v['compute']:.1f}"]
+        for k, v in training.items()
+    ]
+    headers = ["variant", "loader alone", "training (loader-fed)", "training (batch in memory)"]
+    print(_table(headers, rows))
     return training
 
 
@@ -289,14 +407,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--train-steps", type=int, default=3, help="timed steps per training run")
     parser.add_argument("--train-repeats", type=int, default=2)
-    parser.add_argument("--num-workers", type=int, default=1, help="DataLoader workers for training")
+    parser.add_argument("--num-workers", type=int, default=2, help="loader threads (default 2)")
+    parser.add_argument(
+        "--loader-compressions",
+        default="as-written,blosc-lz4,deflate",
+        help="episode-file compressions the loader alone is timed on: as-written (what the episode "
+        "writer writes), blosc-lz4, deflate (level 4 after shuffle), deflate-events (events so, rgb "
+        "uncompressed), none; comma-separated",
+    )
+    parser.add_argument("--loader-batches", type=int, default=16, help="timed batches per loader run")
     parser.add_argument("--skip-inference", action="store_true")
+    parser.add_argument("--skip-loader", action="store_true")
     parser.add_argument("--skip-training", action="store_true")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args(argv)
     variants = tuple(v for v in args.variants.split(",") if v)
     backends = tuple(b for b in args.backends.split(",") if b)
-    for name, values, known in (("--variants", variants, MODALITIES), ("--backends", backends, BACKENDS)):
+    args.loader_compressions = tuple(c for c in args.loader_compressions.split(",") if c)
+    for name, values, known in (
+        ("--variants", variants, MODALITIES),
+        ("--backends", backends, BACKENDS),
+        ("--loader-compressions", args.loader_compressions, COMPRESSIONS),
+    ):
         unknown = [v for v in values if v not in known]
         if unknown or not values:
             parser.error(f"{name}: unknown {', '.join(unknown) or '(empty)'}; choose from {', '.join(known)}")
@@ -312,8 +444,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     if not args.skip_inference:
         results["inference_ms"] = _inference_report(args, variants, backends)
-    if not args.skip_training:
-        results["training_samples_per_s"] = _training_report(args, variants)
+    if not (args.skip_loader and args.skip_training):
+        with tempfile.TemporaryDirectory() as folder:
+            scratch = Path(folder)
+            path = scratch / "bench.h5"
+            needed = max(args.train_steps, 0 if args.skip_loader else args.loader_batches) + 1
+            write_blob_episode(
+                path, frames=args.batch_size * needed + 1, height=args.height, width=args.width, seed=1
+            )
+            if not args.skip_loader:
+                results["loader_samples_per_s"] = _loader_report(args, scratch, path)
+            if not args.skip_training:
+                results["training_samples_per_s"] = _training_report(args, variants, scratch, path)
     results["load_average_end"] = _load()
     print(f"\nload average {results['load_average_end']} at the end (other processes share these CPUs)")
     if args.json:

@@ -243,7 +243,9 @@ class TrainConfig(_Config):
         early_stopping_patience: stop after this many epochs without a better validation MAE (8);
             0 never stops early (every epoch up to ``max_epochs`` runs).
         seed: seeds weights, shuffling and dropout.
-        num_workers: DataLoader worker processes per training process (0: load in the main one).
+        num_workers: loader threads per training process that read the next batches while the
+            model trains (:class:`~enavi_policy.data.BatchLoader`; 0: read each batch when it is
+            needed). Default 2, the cores of a small machine; the decoding releases the GIL.
         cache_rgb_features: ``"auto"`` caches the frozen RGB backbone's pooled features once when
             nothing changes the images (frozen backbone, no augmentation), ``"on"`` insists (an
             error when impossible), ``"off"`` never caches.
@@ -270,7 +272,7 @@ class TrainConfig(_Config):
     max_epochs: int = 50
     early_stopping_patience: int = 8
     seed: int = 0
-    num_workers: int = 1
+    num_workers: int = 2
     cache_rgb_features: Literal["auto", "on", "off"] = "auto"
     augment_hflip: bool = False
     amp: bool = True

@@ -13,9 +13,9 @@ preprocessing           raw ``rgb`` uint8 (B,180,320,3) / ``events`` uint16 (B,1
                         Linear(576, 128) -> the RGB token (B,128). ImageNet-pretrained and
                         hard-frozen, ``proj`` included (``train_rgb_projection`` trains
                         ``proj``); kept in eval mode, so its BatchNorm statistics stay fixed
-``evt_encoder``         the same encoder with a 2-channel first convolution (no bias, started
-                        from the mean of the RGB filters over their 3 input channels,
-                        repeated), all trainable
+``evt_encoder``         the same encoder with a 2-channel first convolution (no bias; from
+                        ImageNet weights, the mean of the RGB filters over their 3 input
+                        channels, repeated), all trainable
 ``pos``                 learned positional embedding (1, 2, 128); T tokens (T = 2 for fusion,
                         RGB first, else 1) take ``pos[:, :T]``: a single token takes slot 0,
                         for ENP-Event too
@@ -198,8 +198,10 @@ class MobileNetV3SmallEncoder(nn.Module):
     ``features`` is torchvision's ``mobilenet_v3_small().features`` (its keys as torchvision
     names them), ``pool`` a global average pool (no weights) and ``proj`` = Linear(576, D). There
     is no ``classifier``. With ``in_channels != 3`` the first convolution takes that many channels
-    (no bias) and starts from the mean of the 3-channel filters over their input channels, repeated:
-    from ImageNet's filters when ``backbone_state`` is given, else from torchvision's random ones.
+    (no bias); given ``backbone_state`` it starts from the mean of the pretrained 3-channel filters
+    over their input channels, repeated (the authors' rule). Without it, it keeps torchvision's
+    random initialisation: repeating one random filter would only make the ON and OFF channels
+    start out identical, which measurably slows learning from scratch.
 
     Args:
         in_channels: 3 for RGB, 2 for the ON/OFF event histogram.
@@ -226,8 +228,9 @@ class MobileNetV3SmallEncoder(nn.Module):
                 padding=first.padding,
                 bias=False,
             )
-            with torch.no_grad():
-                conv.weight.copy_(first.weight.mean(dim=1, keepdim=True).repeat(1, in_channels, 1, 1))
+            if backbone_state is not None:
+                with torch.no_grad():
+                    conv.weight.copy_(first.weight.mean(dim=1, keepdim=True).repeat(1, in_channels, 1, 1))
             self.features[0][0] = conv
         self.pool = nn.AdaptiveAvgPool2d(1)
         self.proj = nn.Linear(BACKBONE_FEATURES, token_dim)

@@ -61,7 +61,6 @@ from typing import Any, TextIO
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from enavi_policy.checkpoint import (
@@ -73,6 +72,7 @@ from enavi_policy.checkpoint import (
 )
 from enavi_policy.configuration import MODALITIES, RECIPES, PolicyConfig, TrainConfig, load_config_file
 from enavi_policy.data import (
+    BatchLoader,
     EpisodeDataset,
     ShardedBatchSampler,
     compute_rgb_features,
@@ -374,8 +374,8 @@ class _Run:
         }
 
     def _cache_rgb_features(self) -> None:
-        # Caching must not move the RNG (its DataLoader draws a seed): with and without the cache,
-        # the same dropout masks and batches follow.
+        # Caching must not move the RNG: with and without the cache, the same dropout masks and
+        # batches follow.
         rng_state = torch.get_rng_state()
         for part, dataset in list(self.datasets.items()):
             features = compute_rgb_features(
@@ -415,16 +415,15 @@ class _Run:
             seed=config.seed,
             max_batches=config.max_batches_per_epoch,
         )
-        train_loader = DataLoader(
-            self.datasets["train"],
-            batch_sampler=sampler,
-            num_workers=config.num_workers,
-            pin_memory=self.device.type == "cuda",
-            persistent_workers=config.num_workers > 0,
+        pinned = self.device.type == "cuda"
+        train_loader = BatchLoader(
+            self.datasets["train"], sampler, num_workers=config.num_workers, pin_memory=pinned
         )
-        val_loader = DataLoader(
+        val_loader = BatchLoader(
             self.datasets["val"],
-            batch_sampler=_ValSampler(len(self.datasets["val"]), config.batch_size, process),
+            _ValSampler(len(self.datasets["val"]), config.batch_size, process),
+            num_workers=config.num_workers,
+            pin_memory=pinned,
         )
         log = _Log(self.out_dir, int(state["epoch"])) if process.main else None
         stopped = f"reached max_epochs={config.max_epochs}"
@@ -491,7 +490,7 @@ class _Run:
         log.write({**row, **validation, "best_val_mae_total": float(state["best_val_mae_total"])})
         return improved
 
-    def _epoch(self, loader: DataLoader[dict[str, torch.Tensor]], epoch: int) -> dict[str, float]:
+    def _epoch(self, loader: BatchLoader, epoch: int) -> dict[str, float]:
         try:
             return self._train_epoch(loader, epoch)
         except TrainingDivergedError as error:
@@ -499,7 +498,7 @@ class _Run:
             kept = f"{self.out_dir / 'best'} keeps epoch {best}" if best else "no checkpoint was written"
             raise TrainingDivergedError(f"{error}; {kept}") from None
 
-    def _train_epoch(self, loader: DataLoader[dict[str, torch.Tensor]], epoch: int) -> dict[str, float]:
+    def _train_epoch(self, loader: BatchLoader, epoch: int) -> dict[str, float]:
         config, device = self.config, self.device
         self.trained.train()
         sums = torch.zeros(4, dtype=torch.float64, device=device)  # loss * n, |e_v|, |e_omega|, n
@@ -545,7 +544,7 @@ class _Run:
         }
 
     @torch.no_grad()
-    def _validate(self, loader: DataLoader[dict[str, torch.Tensor]]) -> tuple[float, float]:
+    def _validate(self, loader: BatchLoader) -> tuple[float, float]:
         """Validation MAE (linear m/s, angular rad/s) over every validation row, all processes."""
         self.model.eval()
         sums = torch.zeros(3, dtype=torch.float64, device=self.device)  # |e_v|, |e_omega|, count
@@ -847,7 +846,9 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int)
     parser.add_argument("--device", help="auto (default), cpu, cuda or cuda:N")
-    parser.add_argument("--num-workers", type=int, help="DataLoader workers per process (default 1)")
+    parser.add_argument(
+        "--num-workers", type=int, help="loader threads reading batches ahead, per process (default 2)"
+    )
     parser.add_argument("--cache-rgb-features", choices=("auto", "on", "off"))
     parser.add_argument(
         "--augment-hflip", action="store_true", default=None, help="mirror samples, negate omega"

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import pickle
+import shutil
+import threading
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, default_collate
 
-from enavi_policy.data import EpisodeDataset, ShardedBatchSampler, split_episodes
+from enavi_policy.bench import repack_episode
+from enavi_policy.data import BatchLoader, EpisodeDataset, ShardedBatchSampler, split_episodes
 from enavi_policy.errors import PolicyError
 from enavi_policy.modeling import ACTION, OBS_EVENTS, OBS_RGB, OBS_RGB_FEATURES
 from enavi_policy.synthetic import write_blob_dataset, write_blob_episode
@@ -109,3 +113,77 @@ def test_split_episodes_reads_the_manifest(tmp_path: Path) -> None:
     refs[0].path.unlink()
     with pytest.raises(PolicyError, match="is missing"):
         split_episodes(tmp_path, "single_normal", "train")
+
+
+def _rewrite(source: Path, out: Path, **options: object) -> Path:
+    """``source`` with ``rgb`` and ``events`` stored with the h5py ``options`` given."""
+    shutil.copy(source, out)
+    with h5py.File(out, "r+") as file:
+        for key in (ef.RGB, ef.EVENTS):
+            data = file[key][:]
+            del file[key]
+            file.create_dataset(key, data=data, chunks=(1, *data.shape[1:]), **options)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("compression", "rgb_path", "events_path"),
+    [
+        ("as-written", "h5py", "h5py"),  # blosc-lz4 goes through hdf5plugin
+        ("deflate", "shuffle+deflate", "shuffle+deflate"),
+        ("deflate-events", "raw", "shuffle+deflate"),
+        ("none", "raw", "raw"),
+        ("gzip-no-shuffle", "deflate", "deflate"),
+        ("lzf", "h5py", "h5py"),
+    ],
+)
+def test_batches_decode_every_layout_exactly(
+    episode_with_gaps: Path, tmp_path: Path, compression: str, rgb_path: str, events_path: str
+) -> None:
+    if compression == "as-written":
+        path = episode_with_gaps
+    elif compression == "gzip-no-shuffle":
+        path = _rewrite(episode_with_gaps, tmp_path / "gzip.h5", compression="gzip", compression_opts=6)
+    elif compression == "lzf":
+        path = _rewrite(episode_with_gaps, tmp_path / "lzf.h5", compression="lzf", shuffle=True)
+    else:
+        path = repack_episode(episode_with_gaps, tmp_path / f"{compression}.h5", compression)
+    dataset = EpisodeDataset([path], uses_rgb=True, uses_events=True, input_size=(H, W))
+    items = [int(i) for i in np.random.default_rng(2).permutation(len(dataset))[:7]]
+    batch = dataset.read_batch(items)
+    assert (dataset._reader(0, ef.RGB).mode, dataset._reader(0, ef.EVENTS).mode) == (rgb_path, events_path)
+    collated = default_collate([dataset[i] for i in items])
+    assert batch.keys() == collated.keys()
+    for key, value in collated.items():
+        assert batch[key].dtype == value.dtype and torch.equal(batch[key], value), key
+    with h5py.File(path, "r") as file:
+        rows = dataset.row_index[items]
+        assert np.array_equal(batch[OBS_RGB].numpy(), np.stack([file[ef.RGB][r] for r in rows]))
+        assert np.array_equal(batch[OBS_EVENTS].numpy(), np.stack([file[ef.EVENTS][r] for r in rows]))
+    dataset.close()
+
+
+def test_the_batch_loader_keeps_the_sampler_order_and_raises_what_fails(
+    episode_with_gaps: Path, tmp_path: Path
+) -> None:
+    path = shutil.copy(episode_with_gaps, tmp_path / "copy.h5")
+    dataset = EpisodeDataset([path], uses_rgb=True, uses_events=True, input_size=(H, W))
+    sampler = ShardedBatchSampler(len(dataset), global_batch_size=4, seed=3)
+    in_threads = list(BatchLoader(dataset, sampler, num_workers=2, prefetch=1))
+    in_caller = list(BatchLoader(dataset, sampler, num_workers=0))
+    assert len(in_threads) == len(in_caller) == len(BatchLoader(dataset, sampler)) == 5
+    for threaded, plain, items in zip(in_threads, in_caller, sampler, strict=True):
+        assert torch.equal(threaded[OBS_EVENTS], plain[OBS_EVENTS]) and torch.equal(
+            threaded[OBS_RGB], plain[OBS_RGB]
+        )
+        assert threaded["row_index"].tolist() == dataset.row_index[items].tolist()
+    for index, _ in enumerate(BatchLoader(dataset, sampler, num_workers=2)):
+        if index == 1:
+            break  # stopping early leaves no thread behind (the pool is shut down)
+    assert not [t for t in threading.enumerate() if t.name.startswith("enavi-loader")]
+    dataset.close()
+    Path(path).unlink()  # a file that disappears mid-run: its reader's error comes out of the loop
+    with pytest.raises(ef.EpisodeError, match="no such episode file"):
+        list(BatchLoader(dataset, sampler, num_workers=2))
+    with pytest.raises(PolicyError, match="num_workers=-1"):
+        BatchLoader(dataset, sampler, num_workers=-1)

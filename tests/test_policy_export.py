@@ -156,11 +156,14 @@ def test_export_refuses_to_overwrite_and_bad_checkpoints(
 def test_bench_prints_both_tables(capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["policy", "--height", str(H), "--width", str(W), "--threads", "1", "--repeats", "2"]
     argv += ["--variants", "event", "--backends", "eager,channels_last", "--batch-size", "4"]
-    argv += ["--train-steps", "1", "--train-repeats", "1", "--num-workers", "0"]
+    argv += ["--train-steps", "1", "--train-repeats", "1", "--num-workers", "0", "--loader-batches", "2"]
+    argv += ["--loader-compressions", "as-written,deflate"]
     assert bench_main(argv) == 0
     out = capsys.readouterr().out
     assert "| variant | eager | channels_last |" in out and "| event |" in out
-    assert "| variant | samples/s (DataLoader) | samples/s (batch in memory) |" in out
+    assert "| variant | loader alone | training (loader-fed) | training (batch in memory) |" in out
+    assert "| compression | MB per 1000 rows | fusion rows/s | events-only rows/s |" in out
+    assert "| as written |" in out and "| deflate |" in out
 
 
 def test_an_export_outside_the_tolerance_is_refused_and_nothing_is_written(

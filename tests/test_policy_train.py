@@ -215,7 +215,7 @@ def test_cli_failures_are_one_line(data: Path, tmp_path: Path, capsys: pytest.Ca
 def test_ddp_with_two_processes_follows_one_process(data: Path, tmp_path: Path) -> None:
     """Same global batches, gradients averaged: the losses agree (frozen BatchNorm: exactly)."""
     config = tmp_path / "config.yaml"
-    config.write_text("model:\n  dropout: 0.0\n  head_dropout: 0.0\n")
+    config.write_text("model:\n  dropout: 0.0\n  attention_dropout: 0.0\n  head_dropout: 0.0\n")
     torchrun = Path(sys.executable).parent / "torchrun"
     logs = {}
     for processes in (1, 2):
