@@ -15,12 +15,12 @@ import pytest
 import torch
 
 from enavi_policy.checkpoint import load_model, load_policy
-from enavi_policy.configuration import PolicyConfig, TrainConfig
+from enavi_policy.configuration import RECIPES, PolicyConfig, TrainConfig
 from enavi_policy.data import split_episodes
 from enavi_policy.errors import PolicyError
 from enavi_policy.evaluate import constant_mean_method, evaluate, policy_method
 from enavi_policy.synthetic import write_blob_dataset
-from enavi_policy.train import TrainingDivergedError, main, run_sweep, train_policy
+from enavi_policy.train import TrainingDivergedError, main, run_sweep, train_policy, write_table2
 
 H, W = 32, 48
 
@@ -267,3 +267,41 @@ def test_sweep_writes_table_2(data: Path, tmp_path: Path) -> None:
         log=quiet,
     )
     assert again[0] == results[0]  # finished variants are read back, not retrained
+
+
+def test_the_authors_recipe_runs_every_epoch_without_amp(data: Path, tmp_path: Path) -> None:
+    out = tmp_path / "authors"
+    argv = ["--data", str(data), "--split", "single_normal", "--modality", "event", "--out", str(out)]
+    argv += ["--rgb-weights", "none", "--recipe", "authors", "--epochs", "3", "--num-workers", "0"]
+    argv += ["--max-batches-per-epoch", "1"]
+    assert main(argv) == 0
+    saved = json.loads((out / "train_config.json").read_text())
+    assert (saved["batch_size"], saved["amp"], saved["early_stopping_patience"]) == (64, False, 0)
+    assert saved["max_epochs"] == 3  # an explicit flag overrides the recipe's 50
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["epochs_run"] == 3 and summary["stopped"] == "reached max_epochs=3"
+    defaults = TrainConfig.from_dict(RECIPES["authors"])
+    assert (defaults.batch_size, defaults.max_epochs, defaults.amp, defaults.early_stopping_patience) == (
+        64,
+        50,
+        False,
+        0,
+    )
+
+
+def test_patience_zero_never_stops_early(data: Path, tmp_path: Path) -> None:
+    # ENP-RGB (its encoder frozen, BatchNorm included) with a learning rate too small to change
+    # anything: the validation MAE never improves after epoch 1, so patience 1 stops after epoch
+    # 2, and patience 0 runs them all.
+    recipe = _recipe(learning_rate=1e-12, max_batches_per_epoch=1, max_epochs=4)
+    quiet = io.StringIO()
+    stopping = train_policy(
+        data, tmp_path / "p1", _model("rgb"), recipe.replace(early_stopping_patience=1), log=quiet
+    )
+    never = train_policy(
+        data, tmp_path / "p0", _model("rgb"), recipe.replace(early_stopping_patience=0), log=quiet
+    )
+    assert stopping.epochs_run == 2 and stopping.stopped.startswith("early stopping")
+    assert never.epochs_run == 4 and never.stopped == "reached max_epochs=4"
+    write_table2(tmp_path, [never], train_config=recipe.replace(early_stopping_patience=0))
+    assert "Train*: epochs run (no early stopping, at most 4)" in (tmp_path / "table2.md").read_text()
