@@ -60,12 +60,20 @@ def run_sweep(
                     log=log,
                 )
             )
-    write_table2(out_dir, results)
+    write_table2(out_dir, results, train_config=train_config)
     return results
 
 
-def write_table2(out_dir: Path, results: Sequence[TrainResult]) -> None:
-    """Write the paper's Table 2 layout from finished runs, as CSV and Markdown."""
+def write_table2(
+    out_dir: Path, results: Sequence[TrainResult], *, train_config: TrainConfig | None = None
+) -> None:
+    """Write the paper's Table 2 layout from finished runs, as CSV and Markdown.
+
+    ``train_config`` (the sweep's recipe; default: the paper's) words the footnote.
+    """
+    recipe = train_config or TrainConfig()
+    patience = recipe.early_stopping_patience
+    stopping = f"early stopping with patience {patience}" if patience else "no early stopping"
     with (
         atomic_output(out_dir / "table2.csv", overwrite=True) as temporary,
         temporary.open("w", newline="", encoding="utf-8") as stream,
@@ -91,7 +99,7 @@ def write_table2(out_dir: Path, results: Sequence[TrainResult]) -> None:
             )
     lines += [
         "",
-        "Train*: epochs run (early stopping with patience 8, at most 50); Best: the epoch of the lowest "
+        f"Train*: epochs run ({stopping}, at most {recipe.max_epochs}); Best: the epoch of the lowest "
         "validation MAE; MAE: mean of linear (m/s) and angular (rad/s) validation MAE at that epoch.",
     ]
     with atomic_output(out_dir / "table2.md", overwrite=True) as temporary:

@@ -20,7 +20,11 @@ ends the command in one line naming the file.
 
 The recipe is the paper's (section 5.A): AdamW (lr 2e-4, weight decay 3e-4), batch 64, L1 loss on
 the normalised action, early stopping when the validation MAE has not improved for 8 epochs, at
-most 50 epochs. The validation MAE is in physical units, the mean of the linear (m/s) and angular
+most 50 epochs. ``--recipe authors`` runs the authors' own training instead, as their published
+logs ran it (``--batch 64 --epochs 50 --no_amp``): batch 64, all 50 epochs without early stopping
+(``best/`` is still the best validation epoch), no mixed precision; the same as
+``--batch-size 64 --epochs 50 --patience 0 --no-amp``. A ``--config`` file and explicit flags
+override a recipe's values. The validation MAE is in physical units, the mean of the linear (m/s) and angular
 (rad/s) MAE, as the paper's "Total MAE". The action scales are the training split's largest |v|
 and |omega| times a margin of 1.1, so that tanh never has to saturate to reach a label.
 
@@ -63,7 +67,6 @@ from typing import Any, TextIO
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from enavi_common.cli import atomic_output, command, create_output_folder, remove_empty_folder
@@ -75,9 +78,10 @@ from enavi_policy.model.checkpoint import (
     save_checkpoint,
     save_training_state,
 )
-from enavi_policy.model.configuration import MODALITIES, PolicyConfig, TrainConfig, load_config_file
+from enavi_policy.model.configuration import MODALITIES, RECIPES, PolicyConfig, TrainConfig, load_config_file
 from enavi_policy.model.modeling import ACTION, OBS_EVENTS, OBS_RGB, ENPPolicy, build_policy
 from enavi_policy.training.data import (
+    BatchLoader,
     EpisodeDataset,
     ShardedBatchSampler,
     compute_rgb_features,
@@ -386,8 +390,8 @@ class _Run:
         }
 
     def _cache_rgb_features(self) -> None:
-        # Caching must not move the RNG (its DataLoader draws a seed): with and without the cache,
-        # the same dropout masks and batches follow.
+        # Caching must not move the RNG: with and without the cache, the same dropout masks and
+        # batches follow.
         rng_state = torch.get_rng_state()
         for part, dataset in list(self.datasets.items()):
             features = compute_rgb_features(
@@ -427,16 +431,15 @@ class _Run:
             seed=config.seed,
             max_batches=config.max_batches_per_epoch,
         )
-        train_loader = DataLoader(
-            self.datasets["train"],
-            batch_sampler=sampler,
-            num_workers=config.num_workers,
-            pin_memory=self.device.type == "cuda",
-            persistent_workers=config.num_workers > 0,
+        pinned = self.device.type == "cuda"
+        train_loader = BatchLoader(
+            self.datasets["train"], sampler, num_workers=config.num_workers, pin_memory=pinned
         )
-        val_loader = DataLoader(
+        val_loader = BatchLoader(
             self.datasets["val"],
-            batch_sampler=_ValSampler(len(self.datasets["val"]), config.batch_size, process),
+            _ValSampler(len(self.datasets["val"]), config.batch_size, process),
+            num_workers=config.num_workers,
+            pin_memory=pinned,
         )
         log = _Log(self.out_dir, int(state["epoch"])) if process.main else None
         stopped = f"reached max_epochs={config.max_epochs}"
@@ -451,8 +454,8 @@ class _Run:
                     f"v {v_mae:.4f} m/s, omega {w_mae:.4f} rad/s, total {(v_mae + w_mae) / 2:.4f}"
                     f"{' (best)' if improved else ''}, {row['samples_per_s']:.0f} samples/s"
                 )
-                if state["epochs_since_best"] >= config.early_stopping_patience:
-                    patience = config.early_stopping_patience
+                patience = config.early_stopping_patience
+                if patience and state["epochs_since_best"] >= patience:
                     stopped = f"early stopping: no better validation MAE for {patience} epochs"
                     break
         finally:
@@ -503,7 +506,7 @@ class _Run:
         log.write({**row, **validation, "best_val_mae_total": float(state["best_val_mae_total"])})
         return improved
 
-    def _epoch(self, loader: DataLoader[dict[str, torch.Tensor]], epoch: int) -> dict[str, float]:
+    def _epoch(self, loader: BatchLoader, epoch: int) -> dict[str, float]:
         try:
             return self._train_epoch(loader, epoch)
         except TrainingDivergedError as error:
@@ -511,7 +514,7 @@ class _Run:
             kept = f"{self.out_dir / 'best'} keeps epoch {best}" if best else "no checkpoint was written"
             raise TrainingDivergedError(f"{error}; {kept}") from None
 
-    def _train_epoch(self, loader: DataLoader[dict[str, torch.Tensor]], epoch: int) -> dict[str, float]:
+    def _train_epoch(self, loader: BatchLoader, epoch: int) -> dict[str, float]:
         config, device = self.config, self.device
         self.trained.train()
         sums = torch.zeros(4, dtype=torch.float64, device=device)  # loss * n, |e_v|, |e_omega|, n
@@ -557,7 +560,7 @@ class _Run:
         }
 
     @torch.no_grad()
-    def _validate(self, loader: DataLoader[dict[str, torch.Tensor]]) -> tuple[float, float]:
+    def _validate(self, loader: BatchLoader) -> tuple[float, float]:
         """Validation MAE (linear m/s, angular rad/s) over every validation row, all processes."""
         self.model.eval()
         sums = torch.zeros(3, dtype=torch.float64, device=self.device)  # |e_v|, |e_omega|, count
@@ -749,6 +752,19 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="run folder to write")
     parser.add_argument("--config", type=Path, help="JSON/YAML file with 'model' and/or 'train' sections")
     parser.add_argument(
+        "--recipe",
+        choices=sorted(RECIPES),
+        default="paper",
+        help="paper (default: section 5.A, early stopping with patience 8, AMP on CUDA) or authors "
+        "(the authors' runs: batch 64, 50 epochs, no early stopping, no AMP)",
+    )
+    parser.add_argument(
+        "--train-rgb-projection",
+        action="store_true",
+        default=None,
+        help="train the frozen RGB encoder's 576->128 projection (the authors freeze it too)",
+    )
+    parser.add_argument(
         "--rgb-weights",
         help="backbone initialisation: 'imagenet' (default; torchvision's cached file), 'none' or a file",
     )
@@ -756,11 +772,16 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, help="global batch size (default 64)")
     parser.add_argument("--lr", type=float, dest="learning_rate", help="AdamW learning rate (default 2e-4)")
     parser.add_argument(
-        "--patience", type=int, dest="early_stopping_patience", help="early stopping (default 8)"
+        "--patience",
+        type=int,
+        dest="early_stopping_patience",
+        help="early stopping after this many epochs without improvement (default 8; 0: never)",
     )
     parser.add_argument("--seed", type=int)
     parser.add_argument("--device", help="auto (default), cpu, cuda or cuda:N")
-    parser.add_argument("--num-workers", type=int, help="DataLoader workers per process (default 1)")
+    parser.add_argument(
+        "--num-workers", type=int, help="loader threads reading batches ahead, per process (default 2)"
+    )
     parser.add_argument("--cache-rgb-features", choices=("auto", "on", "off"))
     parser.add_argument(
         "--augment-hflip", action="store_true", default=None, help="mirror samples, negate omega"
@@ -805,7 +826,8 @@ _TRAIN_FLAGS = (
 def _configs(
     args: argparse.Namespace, modality: str, split: str
 ) -> tuple[PolicyConfig, TrainConfig, set[str]]:
-    model_overrides, train_overrides = load_config_file(args.config) if args.config else ({}, {})
+    model_overrides, from_file = load_config_file(args.config) if args.config else ({}, {})
+    train_overrides = {**RECIPES[args.recipe], **from_file}
     explicit = set(train_overrides)
     for name in _TRAIN_FLAGS:
         value = getattr(args, name)
@@ -815,6 +837,8 @@ def _configs(
     train_overrides["split"] = split
     if args.rgb_weights is not None:
         model_overrides["rgb_weights"] = args.rgb_weights
+    if args.train_rgb_projection is not None:
+        model_overrides["train_rgb_projection"] = args.train_rgb_projection
     model_overrides["modality"] = modality
     if "input_height" not in model_overrides and "input_width" not in model_overrides:
         model_overrides.update(_input_size_of(args.data, split))
